@@ -1,0 +1,69 @@
+"""V-trace off-policy targets (Espeholt et al. 2018, "IMPALA", §4.1), time-major, torch only.
+
+With importance ratios ``π(a_t|x_t) / μ(a_t|x_t) = exp(target_logp_t − behaviour_logp_t)``::
+
+    ρ_t   = min(ρ̄, ratio_t)                       clip_rho_threshold
+    c_t   = λ · min(c̄, ratio_t)                   clip_c_threshold, lambda_
+    δ_t   = ρ_t (r_t + γ_t V(x_{t+1}) − V(x_t))    γ_t = discounts[t] = γ (1 − terminated_t)
+    v_s   = V(x_s) + Σ_{t≥s} (Π_{i=s}^{t−1} γ_i c_i) δ_t                       (eq. 1)
+          = V(x_s) + δ_s + γ_s c_s (v_{s+1} − V(x_{s+1}))                      (recursive form)
+    A^pg_s = min(ρ̄_pg, ratio_s) (r_s + γ_s v_{s+1} − V(x_s))                  (eq. 4)
+
+with ``V(x_T) = v_T = bootstrap_value``. Both outputs are detached (they are targets).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import torch
+
+
+class VTraceReturns(NamedTuple):
+    """``vs``: value targets ``v_s`` ``[T, B]``; ``pg_advantages``: ``A^pg_s`` ``[T, B]``."""
+
+    vs: torch.Tensor
+    pg_advantages: torch.Tensor
+
+
+@torch.no_grad()
+def vtrace(
+    behaviour_logp: torch.Tensor,
+    target_logp: torch.Tensor,
+    rewards: torch.Tensor,
+    values: torch.Tensor,
+    bootstrap_value: torch.Tensor,
+    discounts: torch.Tensor,
+    *,
+    clip_rho_threshold: float | None = 1.0,
+    clip_c_threshold: float | None = 1.0,
+    clip_pg_rho_threshold: float | None = 1.0,
+    lambda_: float = 1.0,
+) -> VTraceReturns:
+    """V-trace targets for ``[T, B]`` inputs (``bootstrap_value`` is ``[B]``); a threshold of None means no clip."""
+    if values.dim() != 2:
+        raise ValueError(f"vtrace: values must be time-major [T, B], got shape {tuple(values.shape)}")
+    if bootstrap_value.shape != values.shape[1:]:
+        raise ValueError(
+            f"vtrace: bootstrap_value must be [B]={tuple(values.shape[1:])}, got {tuple(bootstrap_value.shape)}"
+        )
+    dtype = values.dtype
+    ratios = torch.exp(target_logp.to(dtype) - behaviour_logp.to(dtype))
+    rhos = ratios if clip_rho_threshold is None else ratios.clamp(max=clip_rho_threshold)
+    cs = lambda_ * (ratios if clip_c_threshold is None else ratios.clamp(max=clip_c_threshold))
+    pg_rhos = ratios if clip_pg_rho_threshold is None else ratios.clamp(max=clip_pg_rho_threshold)
+
+    values_tp1 = torch.cat([values[1:], bootstrap_value.unsqueeze(0)], dim=0)
+    deltas = rhos * (rewards + discounts * values_tp1 - values)
+
+    # Backward recursion: (v_s − V_s) = δ_s + γ_s c_s (v_{s+1} − V_{s+1}).
+    corrections = torch.zeros_like(values)
+    acc = torch.zeros_like(bootstrap_value)
+    for t in range(values.shape[0] - 1, -1, -1):
+        acc = deltas[t] + discounts[t] * cs[t] * acc
+        corrections[t] = acc
+    vs = values + corrections
+
+    vs_tp1 = torch.cat([vs[1:], bootstrap_value.unsqueeze(0)], dim=0)
+    pg_advantages = pg_rhos * (rewards + discounts * vs_tp1 - values)
+    return VTraceReturns(vs=vs.detach(), pg_advantages=pg_advantages.detach())
