@@ -14,7 +14,10 @@ def naive_vtrace(blogp, tlogp, rewards, values, bootstrap, discounts, rho_bar, c
     """O(T²) transcription of eq. 1 and eq. 4, one scalar at a time."""
     T, B = values.shape
     ratio = torch.exp(tlogp - blogp)
-    clip = (lambda x, bar: x if bar is None else min(x, bar))
+
+    def clip(x, bar):
+        return x if bar is None else min(x, bar)
+
     vs = torch.zeros(T, B, dtype=torch.float64)
     pg = torch.zeros(T, B, dtype=torch.float64)
     for b in range(B):
@@ -58,8 +61,18 @@ def test_matches_naive_sum(seed, rho_bar, c_bar, pg_rho_bar, lam):
     for bar in (rho_bar, c_bar, pg_rho_bar):
         if bar is not None:  # the inputs really cross the threshold both ways
             assert (ratio < bar).any() and (ratio > bar).any()
-    out = vtrace(blogp, tlogp, rewards, values, bootstrap, discounts, clip_rho_threshold=rho_bar,
-                 clip_c_threshold=c_bar, clip_pg_rho_threshold=pg_rho_bar, lambda_=lam)
+    out = vtrace(
+        blogp,
+        tlogp,
+        rewards,
+        values,
+        bootstrap,
+        discounts,
+        clip_rho_threshold=rho_bar,
+        clip_c_threshold=c_bar,
+        clip_pg_rho_threshold=pg_rho_bar,
+        lambda_=lam,
+    )
     vs, pg = naive_vtrace(blogp, tlogp, rewards, values, bootstrap, discounts, rho_bar, c_bar, pg_rho_bar, lam)
     torch.testing.assert_close(out.vs, vs, rtol=1e-10, atol=1e-10)
     torch.testing.assert_close(out.pg_advantages, pg, rtol=1e-10, atol=1e-10)
@@ -69,8 +82,9 @@ def test_hand_computed_fixture():
     """T=2, γ=0.9, V=[1,2], V_boot=3, r=[1,1], ratios=[2, 0.5] (worked out by hand)."""
     blogp = torch.zeros(2, 1)
     tlogp = torch.tensor([[math.log(2.0)], [math.log(0.5)]])
-    out = vtrace(blogp, tlogp, torch.ones(2, 1), torch.tensor([[1.0], [2.0]]), torch.tensor([3.0]),
-                 torch.full((2, 1), 0.9))
+    out = vtrace(
+        blogp, tlogp, torch.ones(2, 1), torch.tensor([[1.0], [2.0]]), torch.tensor([3.0]), torch.full((2, 1), 0.9)
+    )
     # δ1 = 0.5·(1 + 0.9·3 − 2) = 0.85, δ0 = 1·(1 + 0.9·2 − 1) = 1.8
     # v1 = 2 + 0.85 = 2.85, v0 = 1 + 1.8 + 0.9·1·0.85 = 3.565
     # A0 = 1·(1 + 0.9·2.85 − 1) = 2.565, A1 = 0.5·(1 + 0.9·3 − 2) = 0.85
@@ -81,8 +95,18 @@ def test_hand_computed_fixture():
 def test_on_policy_equals_bootstrapped_discounted_returns():
     _, _, rewards, values, bootstrap, discounts = random_inputs(T=12, B=3, seed=5)
     logp = -torch.rand(12, 3, dtype=torch.float64)
-    out = vtrace(logp, logp, rewards, values, bootstrap, discounts,
-                 clip_rho_threshold=1.5, clip_c_threshold=1.0, clip_pg_rho_threshold=1.0, lambda_=1.0)
+    out = vtrace(
+        logp,
+        logp,
+        rewards,
+        values,
+        bootstrap,
+        discounts,
+        clip_rho_threshold=1.5,
+        clip_c_threshold=1.0,
+        clip_pg_rho_threshold=1.0,
+        lambda_=1.0,
+    )
     returns = torch.zeros_like(values)
     acc = bootstrap.clone()
     for t in reversed(range(12)):

@@ -1,0 +1,408 @@
+"""``Driving-v0``: highway driving with lidar (and optionally a camera), continuous controls and a
+weighted multi-objective reward, on highway-env's road, kinematics and IDM/MOBIL traffic.
+
+Scenario (drawn at every reset from the ``*_range``-style config entries; a scalar fixes a value):
+lane count, traffic density (``round(density · 3 · lanes)`` other drivers), each driver's
+aggressiveness α ∈ [0, 1] (IDM time headway 2.0 − 1.2α s, gap 10 − 3α m, comfort acceleration
+(2 + 2α) μ m/s², MOBIL politeness 0.5 (1 − α)), speed limit, road friction μ (scales everyone's
+achievable acceleration and braking, and the ego's lateral grip), lidar noise, stalled vehicles
+and pedestrians crossing at walking speed. Drivers left 80 m behind reappear 250–350 m ahead.
+
+Observation (``gymnasium.spaces.Dict``; all float32):
+- ``lidar`` ``[beams, 2]``: per beam (beam 0 straight ahead, counter-clockwise) the distance to the
+  first object or road edge ÷ ``lidar_range`` ∈ [0, 1], and the closing speed of the object hit ÷ 50
+  m/s ∈ [−1, 1] (> 0: approaching). Distances carry Gaussian noise of std ``sensor_noise`` (relative).
+- ``ego`` ``[8]`` (``[9]`` with ``discrete_controls``): speed ÷ 40, speed limit ÷ 40, sin and cos of
+  the heading relative to the road, lateral offset from the lane centre ÷ 2 m, last steering,
+  throttle, brake (∈ [−1, 1] / [0, 1]), and the last turn signal (−1 left, 0 none, +1 right).
+- ``camera`` ``[camera_stack, camera_size, camera_size]`` (only with ``camera=True``): the last
+  frames of an ego-centred top-down grayscale raster (``envs.driving_sensors.camera``).
+
+Action: ``Box(3)`` = (steering ∈ [−1, 1], throttle ∈ [0, 1], brake ∈ [0, 1]). Steering maps to the
+front-wheel angle ``δ = steering · min(max_steering, atan(μ g L / v²))`` (the grip limit keeps the
+lateral acceleration below μg); acceleration = μ (throttle · max_acceleration − brake · max_braking),
+never below standstill. With ``discrete_controls=True`` the action is ``Dict(controls=Box(3),
+turn_signal=Discrete(3))`` with turn_signal 0 = left, 1 = none, 2 = right (+y is right).
+
+Reward: ``Σ_k w_k · term_k`` over ``reward_weights``, each weighted term in ``info["reward_terms"]``:
+``progress`` Δx ÷ (speed limit · dt) (≈ 1 per step at the limit), ``arrival`` 1 on reaching the
+destination, ``collision`` −1 (terminal), ``offroad`` −1 per step off the road, ``speeding``
+−max(0, v ÷ limit − 1), ``unsignalled_lane_change`` −1 per lane change without the matching signal
+(only with ``discrete_controls``), and the unstable-manoeuvre costs ``jerk`` −(ȧ ÷ 10 m/s³)²,
+``steering_rate`` −(δ̇ ÷ 0.5 rad/s)², ``lateral_accel`` −(a_lat ÷ g)².
+
+Speed/fidelity trade-off: one highway-env physics step per action at ``policy_frequency`` = 10 Hz
+(stock highway-env integrates at 15 Hz with 1–5 Hz decisions); at 35 m/s a car moves 3.5 m per
+step, less than a car length, so collisions do not tunnel. Collisions are checked for the ego only
+(traffic–traffic contacts are not simulated, as in highway-env's ``highway-fast-v0``).
+Termination: collision, leaving the road by more than 2 m, or arrival; truncation at ``duration_s``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from highway_env.envs.common.abstract import AbstractEnv
+from highway_env.vehicle.behavior import IDMVehicle
+from highway_env.vehicle.kinematics import Vehicle
+
+from envs.config import check_choice, check_range, resolve_config
+from envs.driving_road import LANE_WIDTH, Pedestrian, StalledVehicle, StraightNetwork, StraightRoad
+from envs.driving_sensors import camera, lidar
+
+ENV_NAME = "Driving-v0"
+GRAVITY = 9.81
+
+DEFAULT_REWARD_WEIGHTS: dict[str, float] = {
+    "progress": 1.0,
+    "arrival": 10.0,
+    "collision": 20.0,
+    "offroad": 2.0,
+    "speeding": 1.0,
+    "unsignalled_lane_change": 0.5,
+    "jerk": 0.02,
+    "steering_rate": 0.05,
+    "lateral_accel": 0.1,
+}
+
+DEFAULT_CONFIG: dict[str, Any] = {
+    "lanes_count": (2, 4),
+    "traffic_density": (0.5, 1.5),
+    "aggressiveness": (0.0, 1.0),
+    "speed_limit": (20.0, 35.0),
+    "friction": (0.5, 1.0),
+    "sensor_noise": (0.0, 0.05),
+    "stalled_vehicles": (0, 2),
+    "pedestrians": (0, 1),
+    "destination_m": 800.0,
+    "duration_s": 40.0,
+    "policy_frequency": 10,
+    "lidar_beams": 32,
+    "lidar_range": 60.0,
+    "camera": False,
+    "camera_size": 64,
+    "camera_stack": 4,
+    "camera_resolution": 0.75,
+    "discrete_controls": False,
+    "max_steering": 0.3,
+    "max_acceleration": 3.0,
+    "max_braking": 8.0,
+    "reward_weights": DEFAULT_REWARD_WEIGHTS,
+}
+
+# config key -> (low, high, integer) bounds for each end of a range
+_RANGES = {
+    "lanes_count": (1, 6, True),
+    "traffic_density": (0.0, 5.0, False),
+    "aggressiveness": (0.0, 1.0, False),
+    "speed_limit": (5.0, 40.0, False),
+    "friction": (0.1, 1.5, False),
+    "sensor_noise": (0.0, 1.0, False),
+    "stalled_vehicles": (0, 10, True),
+    "pedestrians": (0, 10, True),
+}
+EGO_SIZE = 8
+
+
+def _as_range(key: str, value: Any) -> tuple[float, float]:
+    low, high = (value, value) if np.isscalar(value) else tuple(value)
+    lo_ok, hi_ok, _ = _RANGES[key]
+    check_range(ENV_NAME, key, low, lo_ok, hi_ok)
+    check_range(ENV_NAME, key, high, low, hi_ok)
+    return low, high
+
+
+class DrivingEnv(AbstractEnv):
+    """See the module docstring for scenario, spaces, reward and termination."""
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(self, render_mode: str | None = None, **config: Any) -> None:
+        cfg = resolve_config(ENV_NAME, DEFAULT_CONFIG, config)
+        cfg["reward_weights"] = resolve_config(
+            f"{ENV_NAME} reward_weights", DEFAULT_REWARD_WEIGHTS, dict(cfg["reward_weights"])
+        )
+        if render_mode not in (None, "rgb_array"):
+            raise ValueError(f"{ENV_NAME}: render_mode {render_mode!r}; allowed values: None, 'rgb_array'")
+        self._ranges = {key: _as_range(key, cfg[key]) for key in _RANGES}
+        check_choice(ENV_NAME, "camera", cfg["camera"], (True, False))
+        check_choice(ENV_NAME, "discrete_controls", cfg["discrete_controls"], (True, False))
+        check_range(ENV_NAME, "policy_frequency", cfg["policy_frequency"], 1, 100)
+        check_range(ENV_NAME, "lidar_beams", cfg["lidar_beams"], 4, 1024)
+        check_range(ENV_NAME, "camera_size", cfg["camera_size"], 8, 512)
+        check_range(ENV_NAME, "camera_stack", cfg["camera_stack"], 1, 16)
+        self.cfg = cfg
+        self.dt = 1.0 / cfg["policy_frequency"]
+        hz = cfg["policy_frequency"]
+        super().__init__(
+            config={"simulation_frequency": hz, "policy_frequency": hz, "offscreen_rendering": True},
+            render_mode=render_mode,
+        )
+
+    # --- spaces --------------------------------------------------------------------------------
+    def define_spaces(self) -> None:
+        if self.observation_space is not None:
+            return
+        cfg = self.cfg
+        ego_size = EGO_SIZE + int(cfg["discrete_controls"])
+        obs = {
+            "lidar": gym.spaces.Box(
+                np.tile([0.0, -1.0], (cfg["lidar_beams"], 1)).astype(np.float32),
+                np.ones((cfg["lidar_beams"], 2), np.float32),
+            ),
+            "ego": gym.spaces.Box(-5.0, 5.0, (ego_size,), np.float32),
+        }
+        if cfg["camera"]:
+            shape = (cfg["camera_stack"], cfg["camera_size"], cfg["camera_size"])
+            obs["camera"] = gym.spaces.Box(0.0, 1.0, shape, np.float32)
+        self.observation_space = gym.spaces.Dict(obs)
+        controls = gym.spaces.Box(np.array([-1, 0, 0], np.float32), np.array([1, 1, 1], np.float32))
+        if cfg["discrete_controls"]:
+            self.action_space = gym.spaces.Dict({"controls": controls, "turn_signal": gym.spaces.Discrete(3)})
+        else:
+            self.action_space = controls
+
+    # --- scenario ------------------------------------------------------------------------------
+    def _draw(self, key: str) -> float:
+        low, high = self._ranges[key]
+        if _RANGES[key][2]:
+            return int(self.np_random.integers(low, high + 1))
+        return float(self.np_random.uniform(low, high))
+
+    def _reset(self) -> None:
+        cfg = self.cfg
+        self.lanes = self._draw("lanes_count")
+        self.speed_limit = self._draw("speed_limit")
+        self.friction = self._draw("friction")
+        self.noise = self._draw("sensor_noise")
+        road_length = cfg["destination_m"] + 1000.0
+        self.road = StraightRoad(
+            network=StraightNetwork.build(self.lanes, self.speed_limit, road_length), np_random=self.np_random
+        )
+        self.lane_centres = LANE_WIDTH * np.arange(self.lanes, dtype=float)
+        self.road_edges = (-LANE_WIDTH / 2, self.lane_centres[-1] + LANE_WIDTH / 2)
+
+        lane = int(self.np_random.integers(self.lanes))
+        speed = self.speed_limit * float(self.np_random.uniform(0.6, 0.9))
+        ego = Vehicle(self.road, np.array([50.0, LANE_WIDTH * lane]), 0.0, speed)
+        ego.action = {"steering": 0.0, "acceleration": 0.0}
+        self.road.ego = ego
+        self.road.vehicles.append(ego)
+        self.controlled_vehicles = [ego]
+        self.start_x = float(ego.position[0])
+
+        n_traffic = round(self._draw("traffic_density") * 3 * self.lanes)
+        for _ in range(n_traffic):
+            self._spawn_driver(ego.position[0] - 60.0, ego.position[0] + 250.0)
+        for _ in range(self._draw("stalled_vehicles")):
+            x = ego.position[0] + float(self.np_random.uniform(60.0, cfg["destination_m"]))
+            lane_k = int(self.np_random.integers(self.lanes))
+            self.road.objects.append(StalledVehicle(self.road, np.array([x, LANE_WIDTH * lane_k]), 0.0, 0.0))
+        for _ in range(self._draw("pedestrians")):
+            x = ego.position[0] + float(self.np_random.uniform(80.0, 400.0))
+            from_left = bool(self.np_random.integers(2))
+            y = self.road_edges[0] - 1.2 if from_left else self.road_edges[1] + 1.2
+            heading = np.pi / 2 if from_left else -np.pi / 2
+            self.road.objects.append(
+                Pedestrian(self.road, np.array([x, y]), heading, float(self.np_random.uniform(0.8, 1.6)))
+            )
+
+        self.last_controls = np.zeros(3)
+        self.last_signal = 0
+        self.last_accel = 0.0
+        self.last_steering = 0.0
+        self.ego_lane = lane
+        self.frames = None
+
+    def _free(self, x: float, lane: int) -> bool:
+        return all(
+            abs(v.position[0] - x) > 12.0 or abs(v.position[1] - LANE_WIDTH * lane) > 1.0 for v in self.road.vehicles
+        )
+
+    def _spawn_driver(self, x_low: float, x_high: float, driver: IDMVehicle | None = None) -> None:
+        """Place a new driver (or move ``driver``) at a free spot in [x_low, x_high]."""
+        for _ in range(10):
+            x = float(self.np_random.uniform(x_low, x_high))
+            lane = int(self.np_random.integers(self.lanes))
+            if self._free(x, lane):
+                break
+        else:
+            return
+        alpha = self._draw("aggressiveness")
+        speed = self.speed_limit * float(self.np_random.uniform(0.6, 0.95))
+        position = np.array([x, LANE_WIDTH * lane])
+        if driver is None:
+            driver = IDMVehicle(self.road, position, 0.0, speed, target_speed=self.speed_limit * (0.8 + 0.2 * alpha))
+            driver.check_collisions = False
+            self.road.vehicles.append(driver)
+        else:
+            driver.position, driver.heading, driver.speed = position, 0.0, speed
+            driver.target_lane_index = ("0", "1", lane)
+            driver.on_state_update()
+        mu = self.friction
+        driver.TIME_WANTED = 2.0 - 1.2 * alpha
+        driver.DISTANCE_WANTED = 10.0 - 3.0 * alpha
+        driver.COMFORT_ACC_MAX = (2.0 + 2.0 * alpha) * mu
+        driver.COMFORT_ACC_MIN = -(4.0 + 2.0 * alpha) * mu
+        driver.ACC_MAX = 6.0 * mu
+        driver.POLITENESS = 0.5 * (1.0 - alpha)
+        driver.LANE_CHANGE_MIN_ACC_GAIN = 0.4 - 0.3 * alpha
+        driver.DELTA = float(self.np_random.uniform(*IDMVehicle.DELTA_RANGE))
+
+    # --- gymnasium API -------------------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict | None = None) -> tuple[dict, dict]:
+        gym.Env.reset(self, seed=seed)
+        self.time = 0.0
+        self.steps = 0
+        self._reset()
+        return self._observe(), {"scenario": self.scenario()}
+
+    def scenario(self) -> dict[str, float]:
+        """The parameters drawn for this episode."""
+        return {
+            "lanes_count": self.lanes,
+            "speed_limit": self.speed_limit,
+            "friction": self.friction,
+            "sensor_noise": self.noise,
+            "traffic": len(self.road.vehicles) - 1,
+            "hazards": len(self.road.objects),
+        }
+
+    def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
+        cfg = self.cfg
+        if cfg["discrete_controls"]:
+            controls, signal = np.asarray(action["controls"], dtype=float), int(action["turn_signal"]) - 1
+        else:
+            controls, signal = np.asarray(action, dtype=float), 0
+        steer = float(np.clip(controls[0], -1.0, 1.0))
+        throttle, brake = (float(np.clip(c, 0.0, 1.0)) for c in controls[1:3])
+
+        ego, dt, mu = self.vehicle, self.dt, self.friction
+        v = max(ego.speed, 1e-3)
+        delta_max = min(cfg["max_steering"], float(np.arctan(mu * GRAVITY * ego.LENGTH / v**2)))
+        delta = steer * delta_max
+        accel = mu * (throttle * cfg["max_acceleration"] - brake * cfg["max_braking"])
+        accel = max(accel, -ego.speed / dt)  # brakes stop the car, they do not reverse it
+        ego.act({"steering": delta, "acceleration": accel})
+
+        x_before = float(ego.position[0])
+        self.road.act()
+        self.road.step(dt)
+        self._move_pedestrians(dt)
+        self._recycle_traffic()
+        self.time += dt
+        self.steps += 1
+
+        terms_raw = self._reward_terms(x_before, delta, accel, signal, dt)
+        weights = cfg["reward_weights"]
+        terms = {k: weights[k] * terms_raw[k] for k in weights}
+        reward = float(sum(terms.values()))
+
+        self.last_controls = np.array([steer, throttle, brake])
+        self.last_signal = signal
+        self.last_accel, self.last_steering = accel, delta
+        arrived = terms_raw["arrival"] > 0
+        terminated = bool(ego.crashed or self._off_road_by() > 2.0 or arrived)
+        truncated = bool(self.time >= cfg["duration_s"] - 1e-9 and not terminated)
+        info = {
+            "reward_terms": terms,
+            "speed": float(ego.speed),
+            "crashed": bool(ego.crashed),
+            "offroad": bool(self._off_road_by() > 0.0),
+            "arrived": bool(arrived),
+            "distance": float(ego.position[0]) - self.start_x,
+        }
+        return self._observe(), reward, terminated, truncated, info
+
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            return None
+        return super().render()
+
+    # --- dynamics helpers ----------------------------------------------------------------------
+    def _move_pedestrians(self, dt: float) -> None:
+        for obj in self.road.objects:
+            if isinstance(obj, Pedestrian) and self.road_edges[0] - 1.5 <= obj.position[1] <= self.road_edges[1] + 1.5:
+                obj.position = obj.position + obj.speed * dt * np.array([np.cos(obj.heading), np.sin(obj.heading)])
+
+    def _recycle_traffic(self) -> None:
+        ego_x = self.vehicle.position[0]
+        for driver in self.road.vehicles:
+            if driver is not self.vehicle and driver.position[0] < ego_x - 80.0:
+                self._spawn_driver(ego_x + 250.0, ego_x + 350.0, driver)
+
+    def _off_road_by(self) -> float:
+        y = self.vehicle.position[1]
+        return max(self.road_edges[0] - y, y - self.road_edges[1], 0.0)
+
+    def _reward_terms(self, x_before: float, delta: float, accel: float, signal: int, dt: float) -> dict[str, float]:
+        ego = self.vehicle
+        lane = int(np.clip(round(ego.position[1] / LANE_WIDTH), 0, self.lanes - 1))
+        lane_change = lane - self.ego_lane
+        self.ego_lane = lane
+        unsignalled = self.cfg["discrete_controls"] and lane_change != 0 and np.sign(lane_change) != signal
+        lateral = ego.speed**2 * np.tan(delta) / ego.LENGTH
+        return {
+            "progress": (float(ego.position[0]) - x_before) / (self.speed_limit * dt),
+            "arrival": float(float(ego.position[0]) - self.start_x >= self.cfg["destination_m"]),
+            "collision": -float(ego.crashed),
+            "offroad": -float(self._off_road_by() > 0.0),
+            "speeding": -max(0.0, ego.speed / self.speed_limit - 1.0),
+            "unsignalled_lane_change": -float(unsignalled),
+            "jerk": -((((accel - self.last_accel) / dt) / 10.0) ** 2),
+            "steering_rate": -((((delta - self.last_steering) / dt) / 0.5) ** 2),
+            "lateral_accel": -(float(lateral / GRAVITY) ** 2),
+        }
+
+    # --- observation ---------------------------------------------------------------------------
+    def _objects(self) -> tuple[np.ndarray, ...]:
+        others = [o for o in self.road.vehicles + self.road.objects if o is not self.vehicle]
+        if not others:
+            empty = np.zeros((0,))
+            return np.zeros((0, 2)), empty, empty, empty, np.zeros((0, 2))
+        pos = np.array([o.position for o in others])
+        heading = np.array([o.heading for o in others])
+        length = np.array([o.LENGTH for o in others])
+        width = np.array([o.WIDTH for o in others])
+        vel = np.array([o.velocity for o in others])
+        return pos, heading, length, width, vel
+
+    def _observe(self) -> dict[str, np.ndarray]:
+        cfg, ego = self.cfg, self.vehicle
+        pos, heading, length, width, vel = self._objects()
+        dist, closing = lidar(
+            ego.position, ego.heading, ego.velocity, pos, heading, length, width, vel,
+            self.road_edges, cfg["lidar_beams"], cfg["lidar_range"],
+        )  # fmt: skip
+        if self.noise > 0:
+            dist = dist * (1.0 + self.noise * self.np_random.standard_normal(dist.shape))
+        lidar_obs = np.stack([np.clip(dist / cfg["lidar_range"], 0.0, 1.0), np.clip(closing / 50.0, -1.0, 1.0)], 1)
+
+        lane = int(np.clip(round(ego.position[1] / LANE_WIDTH), 0, self.lanes - 1))
+        ego_obs = [
+            ego.speed / 40.0,
+            self.speed_limit / 40.0,
+            np.sin(ego.heading),
+            np.cos(ego.heading),
+            (ego.position[1] - LANE_WIDTH * lane) / (LANE_WIDTH / 2),
+            *self.last_controls,
+        ]
+        if cfg["discrete_controls"]:
+            ego_obs.append(self.last_signal)
+        obs = {
+            "lidar": lidar_obs.astype(np.float32),
+            "ego": np.clip(np.array(ego_obs), -5.0, 5.0).astype(np.float32),
+        }
+        if cfg["camera"]:
+            frame = camera(
+                ego.position, (ego.heading, ego.LENGTH, ego.WIDTH), pos, heading, length, width,
+                self.lane_centres, LANE_WIDTH, cfg["camera_size"], cfg["camera_resolution"],
+            )  # fmt: skip
+            if self.frames is None:
+                self.frames = np.repeat(frame[None], cfg["camera_stack"], axis=0)
+            else:
+                self.frames = np.concatenate([self.frames[1:], frame[None]], axis=0)
+            obs["camera"] = self.frames.copy()
+        return obs

@@ -1,0 +1,120 @@
+"""Vectorised sensors for ``Driving-v0``: a 2-D lidar and a top-down grayscale camera.
+
+Lidar: ``B`` beams at angles ``ψ_ego + 2π k / B`` (beam 0 points straight ahead, counter-clockwise).
+Each beam is intersected with every object's oriented rectangle by the slab method in the box frame,
+and with the two road edges ``y = y_left``, ``y = y_right``. Per beam it returns the distance to the
+first hit (``max_range`` when none) and the closing speed ``−(v_obj − v_ego) · d̂`` of the object hit
+(> 0 when approaching; 0 for road edges and misses).
+
+Camera: an ego-centred, world-aligned ``H × W`` raster (``resolution`` m per pixel): off-road 0, road
+surface 0.25, lane lines 0.5, the ego 0.75, other objects 1.0, drawn with PIL.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from PIL import Image, ImageDraw
+
+_BOX = np.array([[-0.5, -0.5], [-0.5, 0.5], [0.5, 0.5], [0.5, -0.5]])
+
+
+def lidar(
+    ego_xy: np.ndarray,
+    ego_heading: float,
+    ego_velocity: np.ndarray,
+    positions: np.ndarray,
+    headings: np.ndarray,
+    lengths: np.ndarray,
+    widths: np.ndarray,
+    velocities: np.ndarray,
+    road_edges: tuple[float, float],
+    beams: int,
+    max_range: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Distances ``[B]`` and closing speeds ``[B]`` (see the module docstring)."""
+    angles = ego_heading + np.arange(beams) * (2 * np.pi / beams)
+    d = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # [B, 2]
+    dist = np.full(beams, np.inf)
+    closing = np.zeros(beams)
+
+    # Road edges: horizontal lines y = c; t = (c − y_ego) / d_y for t > 0.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for edge in road_edges:
+            t = (edge - ego_xy[1]) / d[:, 1]
+            dist = np.where((t > 0) & (t < dist), t, dist)
+
+    if len(positions):
+        rel = positions - ego_xy
+        keep = np.einsum("ij,ij->i", rel, rel) < (max_range + lengths) ** 2
+        if keep.any():
+            rel, h, hl, hw, vel = rel[keep], headings[keep], lengths[keep] / 2, widths[keep] / 2, velocities[keep]
+            c, s = np.cos(h), np.sin(h)
+            ox = -(rel[:, 0] * c + rel[:, 1] * s)  # ego origin in each box frame [N]
+            oy = -(-rel[:, 0] * s + rel[:, 1] * c)
+            dx = d[:, :1] * c + d[:, 1:] * s  # beam directions in each box frame [B, N]
+            dy = -d[:, :1] * s + d[:, 1:] * c
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t1x, t2x = (-hl - ox) / dx, (hl - ox) / dx
+                t1y, t2y = (-hw - oy) / dy, (hw - oy) / dy
+            t_near = np.maximum(np.minimum(t1x, t2x), np.minimum(t1y, t2y))
+            t_far = np.minimum(np.maximum(t1x, t2x), np.maximum(t1y, t2y))
+            hit = t_far >= np.maximum(t_near, 0.0)
+            t_hit = np.where(hit, np.maximum(t_near, 0.0), np.inf)  # [B, N]
+            j = np.argmin(t_hit, axis=1)
+            t_obj = t_hit[np.arange(beams), j]
+            obj_first = t_obj < dist
+            dist = np.where(obj_first, t_obj, dist)
+            closing = np.where(obj_first, -np.sum((vel[j] - ego_velocity) * d, axis=1), 0.0)
+
+    miss = dist > max_range
+    dist[miss] = max_range
+    closing[miss] = 0.0
+    return dist, closing
+
+
+def _corners(rel: np.ndarray, headings: np.ndarray, lengths: np.ndarray, widths: np.ndarray) -> np.ndarray:
+    """Corners ``[n, 4, 2]`` of oriented rectangles centred at ``rel``."""
+    c, s = np.cos(headings)[:, None], np.sin(headings)[:, None]
+    local = _BOX[None] * np.stack([lengths, widths], axis=1)[:, None, :]
+    wx = local[..., 0] * c - local[..., 1] * s + rel[:, :1]
+    wy = local[..., 0] * s + local[..., 1] * c + rel[:, 1:]
+    return np.stack([wx, wy], axis=-1)
+
+
+def camera(
+    ego_xy: np.ndarray,
+    ego_box: tuple[float, float, float],
+    positions: np.ndarray,
+    headings: np.ndarray,
+    lengths: np.ndarray,
+    widths: np.ndarray,
+    lane_centres: np.ndarray,
+    lane_width: float,
+    size: int,
+    resolution: float,
+) -> np.ndarray:
+    """Top-down ``[size, size]`` float32 image in [0, 1], rows = +y, columns = +x, ego at the centre.
+
+    ``ego_box`` is the ego's (heading, length, width).
+    """
+    img = Image.new("L", (size, size), 0)
+    draw = ImageDraw.Draw(img)
+    half = lane_width / 2
+
+    def row(y: float) -> float:
+        return (y - ego_xy[1]) / resolution + size / 2
+
+    draw.rectangle([0, row(lane_centres[0] - half), size, row(lane_centres[-1] + half)], fill=64)
+    for y in np.r_[lane_centres - half, lane_centres[-1] + half]:
+        draw.line([0, row(y), size, row(y)], fill=128)
+    heading, length, width = ego_box
+    ego = _corners(np.zeros((1, 2)), np.array([heading]), np.array([length]), np.array([width]))
+    draw.polygon([tuple(p) for p in (ego[0] / resolution + size / 2).tolist()], fill=192)
+    if len(positions):
+        rel = positions - ego_xy
+        view = size * resolution / 2 + 5.0
+        vis = (np.abs(rel[:, 0]) < view) & (np.abs(rel[:, 1]) < view)
+        pixels = _corners(rel[vis], headings[vis], lengths[vis], widths[vis]) / resolution + size / 2
+        for poly in pixels.tolist():
+            draw.polygon([tuple(p) for p in poly], fill=255)
+    return np.asarray(img, dtype=np.float32) / 255.0

@@ -1,0 +1,185 @@
+"""Driving-v0: spaces, determinism, reward decomposition, scenarios, termination, speed."""
+
+from __future__ import annotations
+
+import time
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import envs  # noqa: F401  (registers the envs)
+from envs.driving import DEFAULT_REWARD_WEIGHTS, DrivingEnv, Pedestrian, StalledVehicle
+
+
+@pytest.mark.parametrize("config", [{}, {"camera": True, "discrete_controls": True}])
+def test_passes_gymnasium_env_checker(config):
+    check_env(DrivingEnv(**config), skip_render_check=True)
+
+
+def test_spaces_default_and_with_camera_and_signals():
+    env = gym.make("Driving-v0")
+    assert set(env.observation_space.spaces) == {"lidar", "ego"}
+    assert env.action_space.shape == (3,)
+    env = gym.make("Driving-v0", camera=True, camera_size=32, camera_stack=3, discrete_controls=True, lidar_beams=16)
+    assert env.observation_space["camera"].shape == (3, 32, 32)
+    assert env.observation_space["lidar"].shape == (16, 2)
+    assert set(env.action_space.spaces) == {"controls", "turn_signal"}
+    obs, _ = env.reset(seed=0)
+    for _ in range(30):
+        assert env.observation_space.contains(obs)
+        assert all(v.dtype == np.float32 for v in obs.values())
+        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            obs, _ = env.reset()
+
+
+def _rollout(env, seed, steps=60):
+    obs, info = env.reset(seed=seed)
+    env.action_space.seed(seed)
+    out = [obs["lidar"].copy(), info["scenario"]]
+    for _ in range(steps):
+        obs, reward, terminated, truncated, _ = env.step(env.action_space.sample())
+        out += [obs["lidar"].copy(), obs["ego"].copy(), reward]
+        if terminated or truncated:
+            break
+    return out
+
+
+def test_reset_is_deterministic_under_seed():
+    a, b = _rollout(gym.make("Driving-v0"), 11), _rollout(gym.make("Driving-v0"), 11)
+    assert len(a) == len(b)
+    for x, y in zip(a, b, strict=True):
+        if isinstance(x, np.ndarray):
+            np.testing.assert_array_equal(x, y)
+        else:
+            assert x == y
+    c = _rollout(gym.make("Driving-v0"), 12)
+    assert a[1] != c[1]  # another seed draws another scenario
+
+
+def test_scenarios_are_procedural():
+    env = DrivingEnv()
+    seen = [env.reset(seed=s)[1]["scenario"] for s in range(20)]
+    for key in ("lanes_count", "speed_limit", "friction", "sensor_noise", "traffic", "hazards"):
+        assert len({round(float(sc[key]), 6) for sc in seen}) > 1, key
+    assert {sc["lanes_count"] for sc in seen} <= {2, 3, 4}
+    env = DrivingEnv(lanes_count=3, speed_limit=25.0, stalled_vehicles=2, pedestrians=1)
+    sc = env.reset(seed=0)[1]["scenario"]
+    assert sc["lanes_count"] == 3 and sc["speed_limit"] == 25.0
+    kinds = [type(o) for o in env.road.objects]
+    assert kinds.count(StalledVehicle) == 2 and kinds.count(Pedestrian) == 1
+
+
+def test_reward_terms_sum_to_reward_and_use_weights():
+    weights = {**DEFAULT_REWARD_WEIGHTS, "progress": 2.0, "jerk": 0.5}
+    env = gym.make("Driving-v0", reward_weights=weights, discrete_controls=True)
+    env.reset(seed=2)
+    for _ in range(100):
+        _, reward, terminated, truncated, info = env.step(env.action_space.sample())
+        terms = info["reward_terms"]
+        assert set(terms) == set(DEFAULT_REWARD_WEIGHTS)
+        assert reward == pytest.approx(sum(terms.values()), abs=1e-9)
+        if terminated or truncated:
+            env.reset()
+    assert terms["jerk"] <= 0
+
+
+def test_pedestrians_cross_the_road():
+    env = DrivingEnv(pedestrians=1, stalled_vehicles=0, traffic_density=0.0)
+    env.reset(seed=0)
+    ped = next(o for o in env.road.objects if isinstance(o, Pedestrian))
+    y0 = ped.position[1]
+    for _ in range(20):
+        env.step(np.array([0.0, 0.0, 1.0]))
+    assert abs(ped.position[1] - y0) > 1.0
+
+
+def test_collision_terminates_with_large_penalty():
+    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, lanes_count=2, speed_limit=30.0)
+    env.reset(seed=0)
+    ego = env.vehicle
+    env.road.objects.append(StalledVehicle(env.road, ego.position + np.array([15.0, 0.0]), 0.0, 0.0))
+    for _ in range(50):
+        _, reward, terminated, _, info = env.step(np.array([0.0, 1.0, 0.0]))
+        if terminated:
+            break
+    assert terminated and info["crashed"]
+    assert info["reward_terms"]["collision"] == -DEFAULT_REWARD_WEIGHTS["collision"]
+
+
+def test_leaving_the_road_is_penalised_then_terminal():
+    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0)
+    env.reset(seed=1)
+    penalised = False
+    for _ in range(200):
+        _, _, terminated, _, info = env.step(np.array([1.0, 0.3, 0.0]))
+        penalised |= info["reward_terms"]["offroad"] < 0
+        if terminated:
+            break
+    assert penalised and terminated and not info["crashed"]
+
+
+def test_arrival_terminates():
+    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, destination_m=60.0)
+    env.reset(seed=0)
+    for _ in range(100):
+        _, _, terminated, _, info = env.step(np.array([0.0, 1.0, 0.0]))
+        if terminated:
+            break
+    assert info["arrived"] and info["reward_terms"]["arrival"] > 0
+
+
+def test_unsignalled_lane_change_is_penalised_only_without_signal():
+    def change_lane(signal: int) -> float:
+        env = DrivingEnv(
+            discrete_controls=True,
+            traffic_density=0.0,
+            stalled_vehicles=0,
+            pedestrians=0,
+            lanes_count=4,
+            speed_limit=20.0,
+        )
+        env.reset(seed=0)
+        env.vehicle.position[1] = 4.0  # lane 1 of 0..3
+        env.ego_lane = 1
+        total = 0.0
+        for _ in range(40):
+            _, _, _, _, info = env.step({"controls": np.array([0.5, 0.3, 0.0]), "turn_signal": signal})
+            total += info["reward_terms"]["unsignalled_lane_change"]
+        return total
+
+    assert change_lane(signal=1) < 0  # no signal, steering right: penalised
+    assert change_lane(signal=2) == 0  # right signal: fine
+
+
+def test_bad_config_keys_name_the_key():
+    with pytest.raises(ValueError, match="unknown env_config key 'lane_count'"):
+        gym.make("Driving-v0", lane_count=3)
+    with pytest.raises(ValueError, match="reward_weights.*unknown env_config key 'colision'"):
+        gym.make("Driving-v0", reward_weights={"colision": 1.0})
+    with pytest.raises(ValueError, match="'friction'.*out of range"):
+        gym.make("Driving-v0", friction=(0.5, 9.0))
+
+
+def test_default_config_steps_fast():
+    env = gym.make("Driving-v0")
+    env.reset(seed=0)
+    env.action_space.seed(0)
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < 2.0:
+        _, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        steps += 1
+        if terminated or truncated:
+            env.reset()
+    # bench/env_speed.py measures ~470 steps/s on one core; the goal is 300. Allow for a loaded CI box.
+    assert steps / (time.perf_counter() - start) > 150
+
+
+def test_renders_rgb_array():
+    env = gym.make("Driving-v0", render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 1
+    env.close()
