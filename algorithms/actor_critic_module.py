@@ -153,7 +153,12 @@ class ActorCriticModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         return {Columns.ACTION_DIST_INPUTS: self._dist_inputs(batch[Columns.OBS])}
 
     def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
-        return {Columns.ACTION_DIST_INPUTS: self._dist_inputs(batch[Columns.OBS])}
+        """Policy inputs and ``VF_PREDS`` = v_φ(s) in normalised units (inside the DDP forward)."""
+        obs = batch[Columns.OBS]
+        return {
+            Columns.ACTION_DIST_INPUTS: self._dist_inputs(obs),
+            Columns.VF_PREDS: self.compute_normalized_values(obs),
+        }
 
     def compute_normalized_values(self, obs: torch.Tensor) -> torch.Tensor:
         """v_φ(s), the critic's output in normalised units."""

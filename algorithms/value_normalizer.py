@@ -7,7 +7,8 @@ Running statistics of the value targets ``v_s`` with exponential decay ``β``::
 
 The second moment is recovered as ``ν = σ² + μ²``, so ``(μ, σ)`` (module buffers, checkpointed with
 the weights) are the whole state. "Preserving outputs precisely": the critic's last layer ``(W, b)``
-predicts normalised values, so when ``(μ, σ)`` become ``(μ', σ')`` it is rescaled so that ``σ' (W' h + b') + μ' = σ (W h + b) + μ``::
+predicts normalised values, so when ``(μ, σ)`` become ``(μ', σ')`` it is rescaled so that
+``σ' (W' h + b') + μ' = σ (W h + b) + μ``::
 
     W' = W σ / σ',    b' = (σ b + μ − μ') / σ'
 """

@@ -10,6 +10,10 @@ With importance ratios ``π(a_t|x_t) / μ(a_t|x_t) = exp(target_logp_t − behav
     A^pg_s = min(ρ̄_pg, ratio_s) (r_s + γ_s v_{s+1} − V(x_s))                  (eq. 4)
 
 with ``V(x_T) = v_T = bootstrap_value``. Both outputs are detached (they are targets).
+
+``mask`` (optional, ``[T, B]``, 1 = real step) zeroes ``ρ_t`` and ``c_t`` on padding and on the
+bootstrap-only step RLlib appends to each trajectory chunk: there ``δ_t = 0`` and ``v_t = V(x_t)``, so
+the chunk's last real step bootstraps from ``V(x_t)`` and nothing leaks across chunk boundaries.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ def vtrace(
     clip_c_threshold: float | None = 1.0,
     clip_pg_rho_threshold: float | None = 1.0,
     lambda_: float = 1.0,
+    mask: torch.Tensor | None = None,
 ) -> VTraceReturns:
     """V-trace targets for ``[T, B]`` inputs (``bootstrap_value`` is ``[B]``); a threshold of None means no clip."""
     if values.dim() != 2:
@@ -52,6 +57,9 @@ def vtrace(
     rhos = ratios if clip_rho_threshold is None else ratios.clamp(max=clip_rho_threshold)
     cs = lambda_ * (ratios if clip_c_threshold is None else ratios.clamp(max=clip_c_threshold))
     pg_rhos = ratios if clip_pg_rho_threshold is None else ratios.clamp(max=clip_pg_rho_threshold)
+    if mask is not None:
+        mask = mask.to(dtype)
+        rhos, cs, pg_rhos = rhos * mask, cs * mask, pg_rhos * mask
 
     values_tp1 = torch.cat([values[1:], bootstrap_value.unsqueeze(0)], dim=0)
     deltas = rhos * (rewards + discounts * values_tp1 - values)

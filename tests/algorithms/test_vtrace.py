@@ -141,3 +141,19 @@ def test_rejects_wrong_shapes():
     blogp, tlogp, rewards, values, bootstrap, discounts = random_inputs()
     with pytest.raises(ValueError, match="bootstrap_value"):
         vtrace(blogp, tlogp, rewards, values, bootstrap[:2], discounts)
+
+
+def test_mask_stops_traces_at_bootstrap_steps():
+    """A masked step acts as the chunk's bootstrap: the step before it sees V there, not a δ."""
+    blogp, tlogp, rewards, values, bootstrap, discounts = random_inputs(T=8, B=2, seed=4)
+    discounts = torch.full_like(discounts, 0.9)
+    mask = torch.ones_like(values)
+    mask[3] = 0.0  # step 3 is the bootstrap-only step of the first chunk (its discount is 0)
+    discounts[3] = 0.0
+    joint = vtrace(blogp, tlogp, rewards, values, bootstrap, discounts, mask=mask)
+    first = vtrace(blogp[:3], tlogp[:3], rewards[:3], values[:3], values[3], discounts[:3])
+    second = vtrace(blogp[4:], tlogp[4:], rewards[4:], values[4:], bootstrap, discounts[4:])
+    torch.testing.assert_close(joint.vs[:3], first.vs)
+    torch.testing.assert_close(joint.vs[4:], second.vs)
+    torch.testing.assert_close(joint.vs[3], values[3])
+    assert torch.all(joint.pg_advantages[3] == 0)

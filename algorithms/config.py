@@ -1,0 +1,192 @@
+"""``VTracePPOConfig``: IMPALA's asynchronous data flow with a V-trace-corrected PPO learner.
+
+Hyper-parameters, named as in the papers (IMPALA: Espeholt et al. 2018; PPO: Schulman et al. 2017):
+
+==============================  =========  ==========================================================
+setting                         default    meaning
+==============================  =========  ==========================================================
+``gamma``                       0.99       discount γ
+``lambda_``                     1.0        V-trace λ: ``c_t = λ min(c̄, ρ_t)`` (used, unlike APPO)
+``vtrace_clip_rho_threshold``   1.0        ρ̄, truncation of the value-target IS weights
+``vtrace_clip_c_threshold``     1.0        c̄, truncation of the trace coefficients
+``vtrace_clip_pg_rho_threshold``1.0        ρ̄_pg, truncation of the policy-gradient IS weights
+``clip_param``                  0.2        PPO ε: ratio ``π_θ / π_prox`` clipped to ``[1 − ε, 1 + ε]``
+``num_epochs``                  2          passes over each train batch (bounded by ``max_num_epochs``)
+``vf_loss_coeff``               0.5        c_V
+``entropy_coeff``               0.0        c_H, a float or a schedule ``[[t0, v0], [t1, v1], ...]``
+``use_kl_loss``                 False      add ``β KL(μ ‖ π_θ)``; β adapts toward ``kl_target``
+``kl_coeff`` / ``kl_target``    0.2/0.01   initial β / target KL
+``normalize_advantages``        True       standardise ``A^pg`` per batch
+``normalize_values``            True       PopArt value-target normalisation (``value_norm_beta``)
+``value_norm_beta``             0.01       PopArt statistics' step size β
+``grad_clip``                   0.5        global-norm gradient clipping (``None``: off)
+``max_policy_lag``              None       drop steps sampled more than this many updates ago
+``broadcast_interval``          1          learner updates between weight broadcasts
+``learner_queue_size``          4          bounded learner in-queue (drop-oldest, counted)
+``idle_wait_s``                 0.02       driver blocks this long when no sample is ready
+``normalize_observations``      False      running mean/std observation filter (checkpointed)
+==============================  =========  ==========================================================
+
+Settings IMPALA/RLlib accept that this algorithm does not use (the old API stack's optimiser and
+replay options, a separate value optimiser) are rejected with an error rather than ignored.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+from ray.rllib.algorithms.algorithm_config import NotProvided
+from ray.rllib.algorithms.impala.impala import IMPALAConfig
+from ray.rllib.connectors.env_to_module import FlattenObservations, MeanStdFilter
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+
+from algorithms.actor_critic_module import ActorCriticModule, validate_model_config
+
+MAX_NUM_EPOCHS = 32
+
+# Settings VTracePPO adds to IMPALA's, with their defaults.
+_NEW_SETTINGS: dict[str, Any] = {
+    "vtrace_clip_c_threshold": 1.0,
+    "clip_param": 0.2,
+    "use_kl_loss": False,
+    "kl_coeff": 0.2,
+    "kl_target": 0.01,
+    "normalize_advantages": True,
+    "normalize_values": True,
+    "value_norm_beta": 0.01,
+    "max_policy_lag": None,
+    "idle_wait_s": 0.02,
+    "normalize_observations": False,
+}
+
+# Inherited settings this algorithm does not use: their defaults are the only accepted values.
+_UNUSED_INHERITED = {
+    "_separate_vf_optimizer": False,
+    "replay_proportion": 0.0,
+    "replay_buffer_num_slots": 0,
+    "minibatch_buffer_size": 1,
+    "num_multi_gpu_tower_stacks": 1,
+    "use_gae": True,
+    "use_critic": True,
+}
+
+
+class VTracePPOConfig(IMPALAConfig):
+    """Config for :class:`algorithms.algorithm.VTracePPO`; see the module docstring for every knob."""
+
+    def __init__(self, algo_class: type | None = None) -> None:
+        from algorithms.algorithm import VTracePPO
+
+        super().__init__(algo_class=algo_class or VTracePPO)
+        for name, value in _NEW_SETTINGS.items():
+            setattr(self, name, value)
+        self.use_gae = True
+        self.use_critic = True
+        self.lambda_ = 1.0
+        self.num_epochs = 2
+        self.minibatch_size = None
+        self.entropy_coeff = 0.0
+        self.grad_clip = 0.5
+        self.lr = 3e-4
+        self.learner_queue_size = 4
+        self.num_env_runners = 1
+        self.num_learners = 0
+        self.rollout_fragment_length = 64
+        self.train_batch_size_per_learner = 1024
+        self.min_time_s_per_iteration = 1
+        self.num_gpu_loader_threads = 1
+        # Runners pick up the newest weights before each sample; the driver does not wait for them.
+        self.max_requests_in_flight_per_env_runner = 1
+
+    def training(
+        self,
+        *,
+        vtrace_clip_c_threshold: float = NotProvided,
+        clip_param: float = NotProvided,
+        use_kl_loss: bool = NotProvided,
+        kl_coeff: float = NotProvided,
+        kl_target: float = NotProvided,
+        normalize_advantages: bool = NotProvided,
+        normalize_values: bool = NotProvided,
+        value_norm_beta: float = NotProvided,
+        max_policy_lag: int | None = NotProvided,
+        idle_wait_s: float = NotProvided,
+        normalize_observations: bool = NotProvided,
+        lambda_: float = NotProvided,
+        **kwargs: Any,
+    ) -> VTracePPOConfig:
+        super().training(**kwargs)
+        given = dict(locals())
+        for name in (*_NEW_SETTINGS, "lambda_"):
+            if given[name] is not NotProvided:
+                setattr(self, name, given[name])
+        return self
+
+    def validate(self) -> None:
+        super().validate()
+        self._check_range("gamma", self.gamma, 0.0, 1.0)
+        self._check_range("lambda_", self.lambda_, 0.0, 1.0)
+        for name in ("vtrace_clip_rho_threshold", "vtrace_clip_c_threshold", "vtrace_clip_pg_rho_threshold"):
+            value = getattr(self, name)
+            if value is not None and not value > 0:
+                self._value_error(f"{name} = {value!r}; allowed values: None or a float > 0")
+        self._check_range("clip_param", self.clip_param, 1e-6, 10.0)
+        self._check_range("vf_loss_coeff", self.vf_loss_coeff, 0.0, 1e6)
+        self._check_range("kl_coeff", self.kl_coeff, 0.0, 1e6)
+        self._check_range("kl_target", self.kl_target, 1e-9, 1e3)
+        self._check_range("value_norm_beta", self.value_norm_beta, 1e-9, 1.0)
+        self._check_range("idle_wait_s", self.idle_wait_s, 0.0, 10.0)
+        if isinstance(self.entropy_coeff, (int, float)):
+            self._check_range("entropy_coeff", self.entropy_coeff, 0.0, 1e3)
+        if not (isinstance(self.num_epochs, int) and 1 <= self.num_epochs <= MAX_NUM_EPOCHS):
+            self._value_error(f"num_epochs = {self.num_epochs!r}; allowed values: an int in [1, {MAX_NUM_EPOCHS}]")
+        if self.minibatch_size is not None:
+            self._value_error(
+                f"minibatch_size = {self.minibatch_size!r}; allowed values: None (each pass uses the whole "
+                "batch, so every trajectory chunk keeps its bootstrap value)"
+            )
+        if self.max_policy_lag is not None and not (isinstance(self.max_policy_lag, int) and self.max_policy_lag >= 0):
+            self._value_error(f"max_policy_lag = {self.max_policy_lag!r}; allowed values: None or an int >= 0")
+        if not (isinstance(self.learner_queue_size, int) and self.learner_queue_size >= 1):
+            self._value_error(f"learner_queue_size = {self.learner_queue_size!r}; allowed values: an int >= 1")
+        if not (isinstance(self.broadcast_interval, int) and self.broadcast_interval >= 1):
+            self._value_error(f"broadcast_interval = {self.broadcast_interval!r}; allowed values: an int >= 1")
+        if self.grad_clip is not None and self.grad_clip_by != "global_norm":
+            self._value_error(f"grad_clip_by = {self.grad_clip_by!r}; allowed values: 'global_norm'")
+        for name in ("use_kl_loss", "normalize_advantages", "normalize_values", "normalize_observations"):
+            if not isinstance(getattr(self, name), bool):
+                self._value_error(f"{name} = {getattr(self, name)!r}; allowed values: True, False")
+        for name, default in _UNUSED_INHERITED.items():
+            if getattr(self, name) != default:
+                self._value_error(f"{name} = {getattr(self, name)!r} is not used by VTracePPO; leave it at {default!r}")
+        if self.is_multi_agent:
+            self._value_error("multi-agent setups are not supported by VTracePPO; allowed: a single module")
+        validate_model_config(dict(self.model_config or {}))
+
+    def _check_range(self, name: str, value: Any, low: float, high: float) -> None:
+        if not isinstance(value, (int, float)) or isinstance(value, bool) or not (low <= value <= high):
+            self._value_error(f"{name} = {value!r}; allowed values: a number in [{low}, {high}]")
+
+    def build_env_to_module_connector(self, env=None, spaces=None, device=None):
+        """RLlib's pipeline, preceded by ``FlattenObservations`` (Dict/Tuple observations) and, with
+        ``normalize_observations``, a ``MeanStdFilter`` (its statistics are part of the checkpoint)."""
+        pipeline = super().build_env_to_module_connector(env=env, spaces=spaces, device=device)
+        if self.normalize_observations:
+            pipeline.prepend(MeanStdFilter())
+        obs_space = pipeline.input_observation_space
+        if isinstance(obs_space, (gym.spaces.Dict, gym.spaces.Tuple)):
+            pipeline.prepend(FlattenObservations())
+        return pipeline
+
+    def get_default_learner_class(self):
+        from algorithms.learner import VTracePPOTorchLearner
+
+        return VTracePPOTorchLearner
+
+    def get_default_rl_module_spec(self) -> RLModuleSpec:
+        return RLModuleSpec(module_class=ActorCriticModule)
+
+    @property
+    def _model_config_auto_includes(self) -> dict[str, Any]:
+        return {}

@@ -1,0 +1,35 @@
+"""The learner's bounded in-queue of train batches: drop-oldest back-pressure, blocking ``get``.
+
+``put`` never blocks the producer (the learner's ``update()``, fed by the env runners): when the
+queue holds ``maxsize`` batches the oldest is evicted and its env steps are counted as dropped.
+``get`` blocks on a condition variable (no polling), so an idle learner thread costs no CPU.
+"""
+
+from __future__ import annotations
+
+import queue
+from collections.abc import Callable
+from typing import Any
+
+
+class DropOldestQueue(queue.Queue):
+    """``queue.Queue`` whose ``put`` evicts the oldest item instead of blocking when full."""
+
+    def __init__(self, maxsize: int, size_of: Callable[[Any], int]) -> None:
+        if maxsize < 1:
+            raise ValueError(f"learner_queue_size must be >= 1, got {maxsize}")
+        super().__init__(maxsize=maxsize)
+        self._size_of = size_of
+        self.dropped_items = 0
+        self.dropped_steps = 0
+
+    def put(self, item: Any, block: bool = True, timeout: float | None = None) -> None:
+        with self.not_full:
+            while self.maxsize > 0 and self._qsize() >= self.maxsize:
+                oldest = self._get()
+                self.unfinished_tasks -= 1
+                self.dropped_items += 1
+                self.dropped_steps += self._size_of(oldest)
+            self._put(item)
+            self.unfinished_tasks += 1
+            self.not_empty.notify()
