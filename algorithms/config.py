@@ -137,6 +137,8 @@ class VTracePPOConfig(IMPALAConfig):
         self._check_range("kl_target", self.kl_target, 1e-9, 1e3)
         self._check_range("value_norm_beta", self.value_norm_beta, 1e-9, 1.0)
         self._check_range("idle_wait_s", self.idle_wait_s, 0.0, 10.0)
+        if isinstance(self.lr, (int, float)):
+            self._check_range("lr", self.lr, 1e-12, 1.0)
         if isinstance(self.entropy_coeff, (int, float)):
             self._check_range("entropy_coeff", self.entropy_coeff, 0.0, 1e3)
         if not (isinstance(self.num_epochs, int) and 1 <= self.num_epochs <= MAX_NUM_EPOCHS):

@@ -1,0 +1,115 @@
+"""Turn an env name, a preset and command-line overrides into a validated ``VTracePPOConfig``.
+
+Everything here runs before Ray starts, so bad input fails in a second with one line naming the
+field and its allowed values. ``--set`` overrides take ``key=value`` with a JSON (or bare string)
+value; ``key`` is a training setting (``lr``, ``clip_param``, ...) or is prefixed ``env.``
+(``env_config``), ``model.`` (RLModule ``model_config``) or ``env_runners.``.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+import gymnasium as gym
+
+import envs
+from algorithms import VTracePPOConfig
+from app.presets import get_preset
+
+SECTIONS = ("env", "model", "env_runners")
+
+
+class UsageError(ValueError):
+    """Bad command-line input: reported as one line, exit code 2."""
+
+
+@dataclass
+class Experiment:
+    """The resolved settings of one training run."""
+
+    env: str
+    preset: str = "default"
+    seed: int | None = None
+    num_env_runners: int = 1
+    num_envs_per_runner: int | None = None
+    num_learners: int = 0
+    overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def resolved(self) -> dict[str, Any]:
+        """The preset with the overrides applied (what ``result.json`` records as ``config``)."""
+        try:
+            preset = get_preset(self.env, self.preset)
+        except ValueError as err:
+            raise UsageError(str(err)) from None
+        preset["env_config"].update(self.overrides.get("env", {}))
+        preset["model"].update(self.overrides.get("model", {}))
+        preset["env_runners"].update(self.overrides.get("env_runners", {}))
+        preset["training"].update(self.overrides.get("training", {}))
+        preset["env_runners"]["num_env_runners"] = self.num_env_runners
+        if self.num_envs_per_runner is not None:
+            preset["env_runners"]["num_envs_per_env_runner"] = self.num_envs_per_runner
+        return {"env": self.env, "preset": self.preset, "seed": self.seed, "num_learners": self.num_learners, **preset}
+
+    def build_config(self) -> VTracePPOConfig:
+        """A validated config; UsageError (one line) for anything wrong."""
+        spec = self.resolved()
+        check_env_config(self.env, spec["env_config"])
+        config = VTracePPOConfig().environment(self.env, env_config=spec["env_config"])
+        try:
+            config = config.env_runners(**spec["env_runners"])
+        except TypeError as err:
+            raise UsageError(f"--set env_runners.*: {_unexpected(err)}") from None
+        try:
+            config = config.training(**spec["training"])
+        except TypeError as err:
+            raise UsageError(f"--set: unknown training setting {_unexpected(err)}") from None
+        config = config.rl_module(model_config=spec["model"]).learners(num_learners=self.num_learners)
+        if self.seed is not None:
+            config = config.debugging(seed=self.seed)
+        try:
+            config.validate()
+        except ValueError as err:
+            raise UsageError(str(err).strip().splitlines()[0]) from None
+        return config
+
+
+def _unexpected(err: TypeError) -> str:
+    text = str(err)
+    return text.split("argument", 1)[-1].strip() if "unexpected keyword" in text else text
+
+
+def check_env_config(env: str, env_config: dict[str, Any]) -> None:
+    """Build the env once with ``env_config`` so that bad keys fail before Ray starts."""
+    try:
+        if env in envs.ENTRY_POINTS:
+            envs.make_env(env, env_config).close()
+        else:
+            gym.make(env, **env_config).close()
+    except (ValueError, TypeError) as err:
+        raise UsageError(str(err).splitlines()[0]) from None
+
+
+def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:
+    """``["lr=1e-4", "env.friction=[0.5,1]"]`` → ``{"training": {"lr": 1e-4}, "env": {"friction": [0.5, 1]}}``."""
+    out: dict[str, dict[str, Any]] = {}
+    for item in items:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            raise UsageError(
+                f"--set {item!r}: expected key=value (e.g. lr=1e-4, env.friction=0.8, model.activation=tanh)"
+            )
+        section, dot, name = key.partition(".")
+        if dot and section in SECTIONS:
+            target, key = section, name
+        elif dot:
+            raise UsageError(f"--set {item!r}: prefix {section!r}; allowed prefixes: {', '.join(SECTIONS)} or none")
+        else:
+            target = "training"
+        try:
+            value = json.loads(raw)
+        except json.JSONDecodeError:
+            value = raw
+        out.setdefault(target, {})[key] = value
+    return out

@@ -1,0 +1,89 @@
+"""The per-iteration figures Drover reports, read out of an RLlib ``Algorithm.train()`` result."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+MODULE = "default_policy"
+
+
+def _get(result: dict[str, Any], *path: str, default: float = math.nan) -> float:
+    node: Any = result
+    for key in path:
+        if not isinstance(node, dict) or key not in node:
+            return default
+        node = node[key]
+    try:
+        return float(node)
+    except (TypeError, ValueError):
+        return default
+
+
+@dataclass
+class IterationMetrics:
+    """One row of ``progress.csv``."""
+
+    iteration: int
+    wall_s: float
+    env_steps: int
+    env_steps_per_s: float
+    trained_steps: int
+    episode_return_mean: float
+    best_episode_return_mean: float
+    episode_len_mean: float
+    policy_lag_mean: float
+    policy_lag_max: float
+    learner_queue_depth: float
+    dropped_steps: float
+    rho_clip_fraction: float
+    ppo_clip_fraction: float
+    entropy: float
+    vf_loss: float
+    policy_loss: float
+
+    def row(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+class MetricsTracker:
+    """Carries the last known return across iterations in which no episode finished."""
+
+    def __init__(self) -> None:
+        self.last_return = math.nan
+        self.best_return = -math.inf
+        self.last_len = math.nan
+        self._last = (0.0, 0)
+
+    def update(self, result: dict[str, Any], wall_s: float) -> IterationMetrics:
+        steps = int(_get(result, "env_runners", "num_env_steps_sampled_lifetime", default=0.0) or 0)
+        ret = _get(result, "env_runners", "episode_return_mean")
+        if not math.isnan(ret):
+            self.last_return = ret
+            self.best_return = max(self.best_return, ret)
+            self.last_len = _get(result, "env_runners", "episode_len_mean")
+        last_wall, last_steps = self._last
+        rate = (steps - last_steps) / max(wall_s - last_wall, 1e-9)
+        self._last = (wall_s, steps)
+        learner = ("learners", MODULE)
+        return IterationMetrics(
+            iteration=int(result.get("training_iteration", 0)),
+            wall_s=round(wall_s, 3),
+            env_steps=steps,
+            env_steps_per_s=round(rate, 1),
+            trained_steps=int(_get(result, "learners", "__all_modules__", "num_env_steps_trained_lifetime", default=0)),
+            episode_return_mean=self.last_return,
+            best_episode_return_mean=self.best_return if self.best_return > -math.inf else math.nan,
+            episode_len_mean=self.last_len,
+            policy_lag_mean=_get(result, *learner, "policy_lag_mean"),
+            policy_lag_max=_get(result, *learner, "policy_lag_max"),
+            learner_queue_depth=_get(result, "learners", "__all_modules__", "learner_queue_depth"),
+            dropped_steps=_get(result, "learners", "__all_modules__", "num_env_steps_dropped_queue", default=0.0)
+            + _get(result, *learner, "num_env_steps_dropped_stale", default=0.0),
+            rho_clip_fraction=_get(result, *learner, "rho_clip_fraction"),
+            ppo_clip_fraction=_get(result, *learner, "ppo_clip_fraction"),
+            entropy=_get(result, *learner, "entropy"),
+            vf_loss=_get(result, *learner, "vf_loss"),
+            policy_loss=_get(result, *learner, "policy_loss"),
+        )

@@ -1,0 +1,97 @@
+"""Experiment presets: tuned VTracePPO settings per environment.
+
+A preset holds ``env_config`` (passed to the env), ``env_runners`` and ``training`` keyword arguments
+(``VTracePPOConfig.env_runners`` / ``.training``), ``model`` (the RLModule's ``model_config``) and
+``stop_timesteps`` (the default budget). Pick one with ``--preset NAME``; ``default`` is used otherwise.
+"""
+
+from __future__ import annotations
+
+import copy
+from typing import Any
+
+Preset = dict[str, Any]
+
+_SMALL_MLP = {"actor_hiddens": [64, 64], "critic_hiddens": [64, 64]}
+
+PRESETS: dict[str, dict[str, Preset]] = {
+    "CartPole-v1": {
+        "default": {
+            "env_config": {},
+            "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 32},
+            "training": {"lr": 5e-4, "train_batch_size_per_learner": 512, "num_epochs": 2},
+            "model": _SMALL_MLP,
+            "stop_timesteps": 300_000,
+        },
+    },
+    "Pendulum-v1": {
+        "default": {
+            "env_config": {},
+            "env_runners": {"num_envs_per_env_runner": 16, "rollout_fragment_length": 32},
+            "training": {
+                "lr": 1e-3,
+                "gamma": 0.95,
+                "lambda_": 0.95,
+                "train_batch_size_per_learner": 1024,
+                "num_epochs": 4,
+            },  # fmt: skip
+            "model": _SMALL_MLP,
+            "stop_timesteps": 500_000,
+        },
+    },
+    "Spider-v0": {
+        "default": {
+            "env_config": {"ctrl_cost_weight": 0.01},
+            "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 64},
+            "training": {
+                "lr": 1e-4,
+                "gamma": 0.99,
+                "lambda_": 0.95,
+                "train_batch_size_per_learner": 2048,
+                "num_epochs": 4,
+                "normalize_observations": True,
+            },  # fmt: skip
+            "model": {"actor_hiddens": [128, 128], "critic_hiddens": [128, 128]},
+            "stop_timesteps": 5_000_000,
+        },
+    },
+    "Driving-v0": {
+        "default": {
+            "env_config": {},
+            "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 64},
+            "training": {
+                "lr": 3e-4,
+                "gamma": 0.99,
+                "lambda_": 0.95,
+                "train_batch_size_per_learner": 2048,
+                "num_epochs": 4,
+                "normalize_observations": True,
+            },  # fmt: skip
+            "model": {"actor_hiddens": [128, 128], "critic_hiddens": [128, 128]},
+            "stop_timesteps": 2_000_000,
+        },
+        "discrete-controls": {
+            "env_config": {"discrete_controls": True},
+            "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 64},
+            "training": {
+                "lr": 3e-4,
+                "gamma": 0.99,
+                "lambda_": 0.95,
+                "train_batch_size_per_learner": 2048,
+                "num_epochs": 4,
+                "normalize_observations": True,
+            },  # fmt: skip
+            "model": {"actor_hiddens": [128, 128], "critic_hiddens": [128, 128]},
+            "stop_timesteps": 2_000_000,
+        },
+    },
+}
+
+
+def get_preset(env: str, name: str = "default") -> Preset:
+    """A deep copy of preset ``name`` for ``env``; ValueError naming the allowed values otherwise."""
+    if env not in PRESETS:
+        raise ValueError(f"--env {env!r}; allowed values: {', '.join(PRESETS)}")
+    if name not in PRESETS[env]:
+        raise ValueError(f"--preset {name!r} for {env}; allowed values: {', '.join(PRESETS[env])}")
+    return copy.deepcopy(PRESETS[env][name])

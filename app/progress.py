@@ -1,0 +1,91 @@
+"""Progress reporting for long runs: a line (or a rich bar on a terminal) per iteration, plus
+machine-readable ``progress.csv`` and TensorBoard event files."""
+
+from __future__ import annotations
+
+import csv
+import math
+import sys
+from pathlib import Path
+from typing import TextIO
+
+from app.metrics import IterationMetrics
+
+
+def format_eta(seconds: float) -> str:
+    if not math.isfinite(seconds) or seconds < 0:
+        return "?"
+    minutes, secs = divmod(int(seconds), 60)
+    hours, minutes = divmod(minutes, 60)
+    return f"{hours}h{minutes:02d}m" if hours else f"{minutes}m{secs:02d}s"
+
+
+def progress_line(m: IterationMetrics, eta_s: float) -> str:
+    """``iter 12 | 45,056 steps | 3,012 steps/s | return 123.4 (best 150.2) | lag 1.5 | ETA 1m20s``."""
+    ret = "n/a" if math.isnan(m.episode_return_mean) else f"{m.episode_return_mean:.1f}"
+    best = "" if math.isnan(m.best_episode_return_mean) else f" (best {m.best_episode_return_mean:.1f})"
+    lag = "n/a" if math.isnan(m.policy_lag_mean) else f"{m.policy_lag_mean:.1f}"
+    return (
+        f"iter {m.iteration} | {m.env_steps:,} steps | {m.env_steps_per_s:,.0f} steps/s | return {ret}{best} | "
+        f"lag {lag} | ETA {format_eta(eta_s)}"
+    )
+
+
+class ProgressWriter:
+    """Writes each iteration to the terminal, ``progress.csv`` and TensorBoard."""
+
+    def __init__(self, output: Path, total: float | None, stream: TextIO = sys.stdout) -> None:
+        self.output = output
+        self.stream = stream
+        self._csv_file = None
+        self._csv = None
+        self._tb = None
+        self._bar = None
+        self._task = None
+        try:
+            from tensorboardX import SummaryWriter
+
+            self._tb = SummaryWriter(str(output / "tensorboard"))
+        except ImportError:  # pragma: no cover - tensorboardX is a dependency
+            self._tb = None
+        if stream.isatty():
+            from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+            self._bar = Progress(TextColumn("{task.description}"), BarColumn(), TimeRemainingColumn())
+            self._bar.start()
+            self._task = self._bar.add_task("starting", total=total)
+
+    def write(self, m: IterationMetrics, eta_s: float, completed: float | None = None) -> None:
+        row = m.row()
+        if self._csv is None:
+            new = not (self.output / "progress.csv").exists()
+            self._csv_file = open(self.output / "progress.csv", "a", newline="")  # noqa: SIM115
+            self._csv = csv.DictWriter(self._csv_file, fieldnames=list(row))
+            if new:
+                self._csv.writeheader()
+        self._csv.writerow(row)
+        self._csv_file.flush()
+        if self._tb is not None:
+            for key, value in row.items():
+                if key not in ("iteration", "env_steps") and isinstance(value, (int, float)) and math.isfinite(value):
+                    self._tb.add_scalar(f"drover/{key}", value, m.env_steps)
+            self._tb.flush()
+        line = progress_line(m, eta_s)
+        if self._bar is not None:
+            self._bar.update(self._task, description=line, completed=completed)
+        else:
+            print(line, file=self.stream, flush=True)
+
+    def message(self, text: str) -> None:
+        if self._bar is not None:
+            self._bar.console.print(text)
+        else:
+            print(text, file=self.stream, flush=True)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+        if self._csv_file is not None:
+            self._csv_file.close()
+        if self._tb is not None:
+            self._tb.close()

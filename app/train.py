@@ -1,0 +1,162 @@
+"""``drover train``: run VTracePPO until a stop condition, with progress, results and checkpoints.
+
+Writes into ``--output``: ``progress.csv`` (one row per iteration), ``result.json``, ``checkpoints/``
+(every ``--checkpoint-every`` iterations and at the end), ``tensorboard/`` event files and
+``learning_curve.png``. SIGINT/SIGTERM (``ray job stop``) finish the current iteration, save a final
+checkpoint and exit cleanly.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from app.experiment import Experiment, UsageError
+from app.metrics import IterationMetrics, MetricsTracker
+from app.plots import plot_learning_curve
+from app.progress import ProgressWriter
+
+
+@dataclass
+class StopConditions:
+    """Stop at whichever comes first; at least one must be set."""
+
+    timesteps: int | None = None
+    episode_return: float | None = None
+    time_s: float | None = None
+
+    def reached(self, m: IterationMetrics) -> str | None:
+        if self.timesteps is not None and m.env_steps >= self.timesteps:
+            return "stop-timesteps"
+        if self.episode_return is not None and not math.isnan(m.episode_return_mean):
+            if m.episode_return_mean >= self.episode_return:
+                return "stop-return"
+        if self.time_s is not None and m.wall_s >= self.time_s:
+            return "stop-time-s"
+        return None
+
+    def eta_s(self, m: IterationMetrics) -> float:
+        """Seconds to the nearest of the step and time budgets at the current rate."""
+        etas = []
+        if self.timesteps is not None and m.env_steps > 0:
+            etas.append((self.timesteps - m.env_steps) * m.wall_s / m.env_steps)
+        if self.time_s is not None:
+            etas.append(self.time_s - m.wall_s)
+        return min(etas) if etas else math.nan
+
+    def fraction(self, m: IterationMetrics) -> float | None:
+        parts = []
+        if self.timesteps:
+            parts.append(m.env_steps / self.timesteps)
+        if self.time_s:
+            parts.append(m.wall_s / self.time_s)
+        return min(max(parts), 1.0) if parts else None
+
+
+class _StopSignal:
+    """Turns SIGINT/SIGTERM into a flag checked between iterations."""
+
+    def __init__(self) -> None:
+        self.received: str | None = None
+        self._previous = {}
+
+    def __enter__(self) -> _StopSignal:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._previous[sig] = signal.signal(sig, self._handle)
+        return self
+
+    def _handle(self, signum, frame) -> None:
+        if self.received is not None:  # a second signal: stop now
+            raise KeyboardInterrupt
+        self.received = signal.Signals(signum).name
+
+    def __exit__(self, *exc) -> None:
+        for sig, handler in self._previous.items():
+            signal.signal(sig, handler)
+
+
+def init_ray(num_cpus: int | None = None) -> None:
+    """Join ``RAY_ADDRESS`` when set (as inside ``ray job submit``), else start an embedded local Ray."""
+    import ray
+
+    if ray.is_initialized():
+        return
+    if os.environ.get("RAY_ADDRESS"):
+        ray.init(address=os.environ["RAY_ADDRESS"])
+    else:
+        cpus = num_cpus or max(os.cpu_count() or 1, 2) + 1
+        ray.init(num_cpus=cpus, include_dashboard=False)
+
+
+def train(
+    experiment: Experiment,
+    stop: StopConditions,
+    output: Path,
+    checkpoint_every: int = 10,
+    resume: Path | None = None,
+) -> dict[str, Any]:
+    """Run one experiment; returns what it writes to ``result.json``."""
+    if stop.timesteps is None and stop.episode_return is None and stop.time_s is None:
+        raise UsageError("no stop condition: set --stop-timesteps, --stop-return or --stop-time-s")
+    if (
+        resume is not None
+        and not (resume / "algorithm_state.pkl").exists()
+        and not (resume / "rllib_checkpoint.json").exists()
+    ):
+        raise UsageError(f"--resume {str(resume)!r}: not an RLlib checkpoint directory")
+    config = experiment.build_config()  # validated before any cluster resource starts
+    output.mkdir(parents=True, exist_ok=True)
+
+    init_ray(num_cpus=experiment.num_env_runners + experiment.num_learners + 2)
+    algo = config.build_algo()
+    if resume is not None:
+        algo.restore_from_path(str(resume.resolve()))
+
+    tracker = MetricsTracker()
+    writer = ProgressWriter(output, total=1.0)
+    ckpt_dir = output / "checkpoints"
+    checkpoint = None
+    reason = None
+    start = time.perf_counter()
+    last: IterationMetrics | None = None
+    try:
+        with _StopSignal() as stop_signal:
+            while reason is None:
+                result = algo.train()
+                last = tracker.update(result, time.perf_counter() - start)
+                writer.write(last, stop.eta_s(last), completed=stop.fraction(last))
+                reason = stop.reached(last) or stop_signal.received
+                if checkpoint_every and last.iteration % checkpoint_every == 0 and reason is None:
+                    checkpoint = str(algo.save_to_path(str((ckpt_dir / f"iter_{last.iteration:06d}").resolve())))
+        checkpoint = str(algo.save_to_path(str((ckpt_dir / "final").resolve())))
+        writer.message(f"stopped ({reason}); checkpoint {checkpoint}")
+    finally:
+        writer.close()
+        algo.stop()
+
+    wall = time.perf_counter() - start
+    summary = {
+        "env": experiment.env,
+        "stop_reason": reason,
+        "iterations": last.iteration if last else 0,
+        "env_steps": last.env_steps if last else 0,
+        "episode_return_mean": _finite(last.episode_return_mean) if last else None,
+        "best_episode_return_mean": _finite(last.best_episode_return_mean) if last else None,
+        "wall_s": round(wall, 2),
+        "env_steps_per_s": round((last.env_steps if last else 0) / max(wall, 1e-9), 1),
+        "checkpoint": checkpoint,
+        "config": experiment.resolved(),
+    }
+    (output / "result.json").write_text(json.dumps(summary, indent=2, default=str))
+    plot_learning_curve(output / "progress.csv", output / "learning_curve.png", title=f"VTracePPO on {experiment.env}")
+    return summary
+
+
+def _finite(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else round(float(x), 4)
