@@ -1,6 +1,7 @@
 """``VTracePPO``: RLlib's IMPALA data flow (asynchronous env runners → learner queue → V-trace PPO
-learner → weight broadcast) with a driver that blocks instead of spinning and a restore that puts
-the checkpointed connector state (observation filter) into every remote env runner.
+learner → weight broadcast) and a restore that puts the checkpointed connector state (observation
+filter) into every remote env runner. The driver does not spin: ``VTracePPOConfig`` requires
+``timeout_s_sampler_manager > 0``, so ``ray.wait`` on in-flight samples blocks when none is ready.
 """
 
 from __future__ import annotations
@@ -19,13 +20,6 @@ class VTracePPO(IMPALA):
     @classmethod
     def get_default_config(cls) -> VTracePPOConfig:
         return VTracePPOConfig()
-
-    def setup(self, config: Any) -> None:
-        # ray.wait(in-flight samples, timeout) blocks for up to idle_wait_s when nothing is ready.
-        config = config.copy(copy_frozen=False)
-        config.timeout_s_sampler_manager = config.idle_wait_s
-        config.freeze()
-        super().setup(config)
 
     def restore_from_path(self, path, *args, **kwargs) -> None:
         super().restore_from_path(path, *args, **kwargs)

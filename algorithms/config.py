@@ -23,7 +23,7 @@ setting                         default    meaning
 ``max_policy_lag``              None       drop steps sampled more than this many updates ago
 ``broadcast_interval``          1          learner updates between weight broadcasts
 ``learner_queue_size``          4          bounded learner in-queue (drop-oldest, counted)
-``idle_wait_s``                 0.02       driver blocks this long when no sample is ready
+``timeout_s_sampler_manager``   0.02       driver blocks up to this long when no sample is ready
 ``normalize_observations``      False      running mean/std observation filter (checkpointed)
 ==============================  =========  ==========================================================
 
@@ -56,7 +56,6 @@ _NEW_SETTINGS: dict[str, Any] = {
     "normalize_values": True,
     "value_norm_beta": 0.01,
     "max_policy_lag": None,
-    "idle_wait_s": 0.02,
     "normalize_observations": False,
 }
 
@@ -67,8 +66,6 @@ _UNUSED_INHERITED = {
     "replay_buffer_num_slots": 0,
     "minibatch_buffer_size": 1,
     "num_multi_gpu_tower_stacks": 1,
-    "use_gae": True,
-    "use_critic": True,
 }
 
 
@@ -81,8 +78,6 @@ class VTracePPOConfig(IMPALAConfig):
         super().__init__(algo_class=algo_class or VTracePPO)
         for name, value in _NEW_SETTINGS.items():
             setattr(self, name, value)
-        self.use_gae = True
-        self.use_critic = True
         self.lambda_ = 1.0
         self.num_epochs = 2
         self.minibatch_size = None
@@ -96,6 +91,7 @@ class VTracePPOConfig(IMPALAConfig):
         self.train_batch_size_per_learner = 1024
         self.min_time_s_per_iteration = 1
         self.num_gpu_loader_threads = 1
+        self.timeout_s_sampler_manager = 0.02
         # Runners pick up the newest weights before each sample; the driver does not wait for them.
         self.max_requests_in_flight_per_env_runner = 1
 
@@ -111,7 +107,6 @@ class VTracePPOConfig(IMPALAConfig):
         normalize_values: bool = NotProvided,
         value_norm_beta: float = NotProvided,
         max_policy_lag: int | None = NotProvided,
-        idle_wait_s: float = NotProvided,
         normalize_observations: bool = NotProvided,
         lambda_: float = NotProvided,
         **kwargs: Any,
@@ -136,7 +131,8 @@ class VTracePPOConfig(IMPALAConfig):
         self._check_range("kl_coeff", self.kl_coeff, 0.0, 1e6)
         self._check_range("kl_target", self.kl_target, 1e-9, 1e3)
         self._check_range("value_norm_beta", self.value_norm_beta, 1e-9, 1.0)
-        self._check_range("idle_wait_s", self.idle_wait_s, 0.0, 10.0)
+        # 0 (IMPALA's default) makes ray.wait return at once and the driver spin on a full core.
+        self._check_range("timeout_s_sampler_manager", self.timeout_s_sampler_manager, 1e-3, 10.0)
         if isinstance(self.lr, (int, float)):
             self._check_range("lr", self.lr, 1e-12, 1.0)
         if isinstance(self.entropy_coeff, (int, float)):

@@ -1,0 +1,149 @@
+"""VTracePPO on a local Ray: data flow, policy lag, idle driver, observation filter restore, Tune."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from algorithms import VTracePPOConfig
+
+SMALL = {"actor_hiddens": [32], "critic_hiddens": [32]}
+
+
+def small_config(env="CartPole-v1", env_config=None, **training) -> VTracePPOConfig:
+    return (
+        VTracePPOConfig()
+        .environment(env, env_config=env_config or {})
+        .env_runners(num_env_runners=1, num_envs_per_env_runner=4, rollout_fragment_length=32)
+        .training(train_batch_size_per_learner=256, **training)
+        .rl_module(model_config=SMALL)
+        .reporting(min_time_s_per_iteration=1)
+    )
+
+
+def train_until(algo, predicate, max_iters=40):
+    result = {}
+    for _ in range(max_iters):
+        result = algo.train()
+        if predicate(result):
+            break
+    return result
+
+
+def learner(result):
+    return result.get("learners", {}).get("default_policy", {})
+
+
+def test_trains_and_reports_every_term(ray_local):
+    algo = small_config().build_algo()
+    try:
+        result = train_until(algo, lambda r: "policy_loss" in learner(r))
+        stats = learner(result)
+        for key in ("policy_loss", "vf_loss", "entropy", "mean_kl", "ppo_clip_fraction", "rho_mean",
+                    "rho_clip_fraction", "policy_lag_mean", "policy_lag_max", "value_mean", "value_std",
+                    "num_env_steps_dropped_stale"):  # fmt: skip
+            assert key in stats, key
+        assert np.isfinite(stats["policy_loss"]) and stats["policy_lag_mean"] >= 0
+        assert "learner_queue_depth" in result["learners"]["__all_modules__"]
+    finally:
+        algo.stop()
+
+
+def test_stale_steps_are_dropped_and_counted(ray_local):
+    # Weights reach the runner only every 4 updates: most steps are more than 0 updates old.
+    algo = small_config(max_policy_lag=0, broadcast_interval=4).build_algo()
+    try:
+        result = train_until(algo, lambda r: learner(r).get("num_env_steps_dropped_stale", 0) > 0)
+        assert learner(result)["num_env_steps_dropped_stale"] > 0
+        assert learner(result)["policy_lag_max"] > 0
+    finally:
+        algo.stop()
+
+
+def test_driver_blocks_when_no_sample_is_ready(ray_local):
+    import ray
+    from ray.tune.registry import register_env
+
+    from tests.algorithms.slow_env import SlowCartPole
+
+    register_env("SlowCartPole", lambda cfg: SlowCartPole(cfg))
+    config = small_config("SlowCartPole", {"delay_s": 0.004}).env_runners(num_envs_per_env_runner=1)
+    algo = config.build_algo()
+    try:
+        algo.train()
+        wall, cpu = time.perf_counter(), time.process_time()
+        for _ in range(3):
+            algo.train()
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        # The env runner produces ~250 steps/s; a driver spinning on ray.wait(timeout=0) burns ~100%.
+        assert cpu / wall < 0.5, f"driver used {cpu / wall:.0%} of a core while waiting for samples"
+    finally:
+        algo.stop()
+    del ray
+
+
+def _filter_stats(state):
+    (filt,) = (v for k, v in state["env_to_module_connector"].items() if "MeanStdFilter" in k)
+    (agent,) = filt.values()
+    return [(rs["num_pushes"], str(rs["mean_array"]), str(rs["sum_sq_diff_array"])) for rs in agent["running_stats"]]
+
+
+def _remote_filter_stats(algo):
+    states = algo.env_runner_group.foreach_env_runner(
+        lambda r: r.get_state(components="env_to_module_connector"), local_env_runner=False
+    )
+    return [_filter_stats(s) for s in states]
+
+
+@pytest.mark.parametrize("into", ["new algorithm", "running algorithm"])
+def test_observation_filter_is_restored_into_remote_runners(ray_local, tmp_path, into):
+    from ray.rllib.algorithms.algorithm import Algorithm
+
+    config = small_config(normalize_observations=True).env_runners(num_env_runners=2)
+    algo = config.build_algo()
+    try:
+        train_until(algo, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 2000)
+        checkpoint = algo.save_to_path(str(tmp_path / "ckpt"))
+        expected = _filter_stats(algo.env_runner.get_state(components="env_to_module_connector"))
+    finally:
+        algo.stop()
+    assert expected[0][0] > 1000  # the filter has seen the samples
+
+    if into == "new algorithm":
+        restored = Algorithm.from_checkpoint(checkpoint)
+    else:  # a live algorithm whose runners have statistics of their own
+        restored = config.build_algo()
+        train_until(restored, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 3000)
+        restored.restore_from_path(checkpoint)
+    try:
+        assert _remote_filter_stats(restored) == [expected, expected]
+    finally:
+        restored.stop()
+
+
+def test_tune_runs_the_registered_trainable(ray_local, tmp_path):
+    from ray import tune
+
+    config = small_config()
+    tuner = tune.Tuner(
+        "VTracePPO",
+        param_space=config,
+        run_config=tune.RunConfig(stop={"training_iteration": 2}, storage_path=str(tmp_path), verbose=0),
+    )
+    results = tuner.fit()
+    assert results.num_errors == 0
+    assert results[0].metrics["training_iteration"] == 2
+
+
+@pytest.mark.parametrize("env_config", [{"discrete_controls": True}, {"camera": True, "camera_size": 16}])
+def test_driving_dict_spaces_train(ray_local, env_config):
+    import envs  # noqa: F401
+
+    algo = small_config("Driving-v0", env_config).build_algo()
+    try:
+        result = train_until(algo, lambda r: "policy_loss" in learner(r))
+        assert np.isfinite(learner(result)["policy_loss"])
+    finally:
+        algo.stop()
