@@ -15,7 +15,7 @@ def test_clipped_surrogate_by_hand():
     adv = torch.tensor([1.0, -1.0, 2.0, -1.0])
     w = torch.ones(4)
     loss, clip_frac = clipped_surrogate_loss(logp, prox, adv, w, clip_param=0.2)
-    # min(r A, clip(r) A): 1.5·1 vs 1.2·1 → 1.2; 0.5·−1=−0.5 vs 0.8·−1=−0.8 → −0.8; 1.1·2=2.2; 1.5·−1=−1.5 vs −1.2 → −1.5
+    # min(r A, clip(r) A): 1.5·1 vs 1.2·1 → 1.2; 0.5·−1 vs 0.8·−1 → −0.8; 1.1·2 = 2.2; 1.5·−1 vs 1.2·−1 → −1.5
     assert math.isclose(float(loss), -(1.2 - 0.8 + 2.2 - 1.5) / 4, rel_tol=1e-6)
     assert math.isclose(float(clip_frac), 3 / 4)
 
