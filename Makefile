@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml | $(PY)
 install: $(STAMP)
 
 train: $(STAMP)
-	$(PY) -m app train --env Spider-v0 --output runs/spider
+	$(PY) -m app train --env Spider-v0 --stop-time-s 540 --output runs/spider
 
 test: $(STAMP)
 	$(PY) -m ruff check .

@@ -34,7 +34,7 @@ PRESETS: dict[str, dict[str, Preset]] = {
                 "lambda_": 0.95,
                 "train_batch_size_per_learner": 1024,
                 "num_epochs": 4,
-            },  # fmt: skip
+            },
             "model": _SMALL_MLP,
             "stop_timesteps": 500_000,
         },
@@ -44,13 +44,13 @@ PRESETS: dict[str, dict[str, Preset]] = {
             "env_config": {"ctrl_cost_weight": 0.01},
             "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 64},
             "training": {
-                "lr": 1e-4,
+                "lr": 3e-5,
                 "gamma": 0.99,
                 "lambda_": 0.95,
                 "train_batch_size_per_learner": 2048,
                 "num_epochs": 4,
                 "normalize_observations": True,
-            },  # fmt: skip
+            },
             "model": {"actor_hiddens": [128, 128], "critic_hiddens": [128, 128]},
             "stop_timesteps": 5_000_000,
         },
@@ -66,7 +66,7 @@ PRESETS: dict[str, dict[str, Preset]] = {
                 "train_batch_size_per_learner": 2048,
                 "num_epochs": 4,
                 "normalize_observations": True,
-            },  # fmt: skip
+            },
             "model": {"actor_hiddens": [128, 128], "critic_hiddens": [128, 128]},
             "stop_timesteps": 2_000_000,
         },
@@ -80,7 +80,7 @@ PRESETS: dict[str, dict[str, Preset]] = {
                 "train_batch_size_per_learner": 2048,
                 "num_epochs": 4,
                 "normalize_observations": True,
-            },  # fmt: skip
+            },
             "model": {"actor_hiddens": [128, 128], "critic_hiddens": [128, 128]},
             "stop_timesteps": 2_000_000,
         },

@@ -1,0 +1,153 @@
+"""Return vs env steps and vs wall time: VTracePPO against stock RLlib APPO (not a test).
+
+Both algorithms get the same env runners, envs per runner, rollout length, train batch size and MLP
+sizes (the VTracePPO preset's); APPO keeps its own loss settings otherwise. Writes
+``bench/results/learning.json`` and ``bench/results/learning.png``.
+
+    python bench/learning.py                              # CartPole-v1, Pendulum-v1, Spider-v0; 1 seed
+    python bench/learning.py --envs CartPole-v1 --seeds 0 1 2
+    python bench/learning.py --envs Spider-v0 --steps Spider-v0=5000000
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import time
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import ray  # noqa: E402
+
+import envs  # noqa: E402,F401  (registers the envs)
+from app.experiment import Experiment  # noqa: E402
+
+THRESHOLDS = {"CartPole-v1": 450.0, "Pendulum-v1": -400.0, "Spider-v0": None}
+DEFAULT_STEPS = {"CartPole-v1": 300_000, "Pendulum-v1": 500_000, "Spider-v0": 300_000}
+RESULTS = Path(__file__).parent / "results"
+
+
+def vtrace_ppo_config(env: str, seed: int):
+    return Experiment(env=env, seed=seed).build_config()
+
+
+def appo_config(env: str, seed: int):
+    """Stock APPO with the VTracePPO preset's sampling, batch and model sizes."""
+    from ray.rllib.algorithms.appo import APPOConfig
+
+    spec = Experiment(env=env, seed=seed).resolved()
+    training = {k: v for k, v in spec["training"].items() if k in ("lr", "gamma", "train_batch_size_per_learner",
+                                                                  "num_epochs")}  # fmt: skip
+    config = (
+        APPOConfig()
+        .environment(env, env_config=spec["env_config"])
+        .env_runners(**spec["env_runners"])
+        .learners(num_learners=0)
+        .training(**training)
+        .rl_module(model_config={"fcnet_hiddens": spec["model"]["actor_hiddens"], "vf_share_layers": False})
+        .reporting(min_time_s_per_iteration=1)
+        .debugging(seed=seed)
+    )
+    if spec["training"].get("normalize_observations"):
+        from ray.rllib.connectors.env_to_module import MeanStdFilter
+
+        config = config.env_runners(env_to_module_connector=lambda env, spaces, device: MeanStdFilter())
+    return config
+
+
+def run(system: str, env: str, seed: int, max_steps: int) -> dict:
+    config = (vtrace_ppo_config if system == "VTracePPO" else appo_config)(env, seed)
+    algo = config.build_algo()
+    curve, start, steps = [], time.perf_counter(), 0
+    try:
+        while steps < max_steps:
+            result = algo.train()
+            steps = int(result["env_runners"].get("num_env_steps_sampled_lifetime", 0) or 0)
+            ret = result["env_runners"].get("episode_return_mean", math.nan)
+            if not math.isnan(ret):
+                curve.append((steps, round(time.perf_counter() - start, 2), round(float(ret), 3)))
+    finally:
+        algo.stop()
+    threshold = THRESHOLDS[env]
+    hit = next((c for c in curve if threshold is not None and c[2] >= threshold), None)
+    return {
+        "system": system, "env": env, "seed": seed, "curve": curve,
+        "best_return": max((c[2] for c in curve), default=None),
+        "final_return": curve[-1][2] if curve else None,
+        "threshold": threshold,
+        "steps_to_threshold": hit[0] if hit else None,
+        "wall_s_to_threshold": hit[1] if hit else None,
+        "wall_s": round(time.perf_counter() - start, 1),
+    }  # fmt: skip
+
+
+def plot(rows: list[dict], path: Path) -> None:
+    envs_ = sorted({r["env"] for r in rows})
+    fig, axes = plt.subplots(2, len(envs_), figsize=(5 * len(envs_), 7), squeeze=False, constrained_layout=True)
+    for j, env in enumerate(envs_):
+        for r in (r for r in rows if r["env"] == env):
+            if not r["curve"]:
+                continue
+            steps, wall, ret = zip(*r["curve"], strict=True)
+            label = f"{r['system']} seed {r['seed']}"
+            color = "tab:blue" if r["system"] == "VTracePPO" else "tab:orange"
+            axes[0][j].plot(steps, ret, color=color, label=label, alpha=0.8)
+            axes[1][j].plot(wall, ret, color=color, label=label, alpha=0.8)
+        for i, xlabel in enumerate(("env steps", "wall time (s)")):
+            ax = axes[i][j]
+            if THRESHOLDS[env] is not None:
+                ax.axhline(THRESHOLDS[env], color="grey", linestyle="--", linewidth=1)
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel("episode return (mean)")
+            ax.set_title(env)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--envs", nargs="+", default=list(THRESHOLDS), choices=list(THRESHOLDS))
+    parser.add_argument("--seeds", nargs="+", type=int, default=[0])
+    parser.add_argument("--systems", nargs="+", default=["VTracePPO", "APPO"], choices=["VTracePPO", "APPO"])
+    parser.add_argument("--steps", nargs="*", default=[], metavar="ENV=N", help="step budget per env")
+    args = parser.parse_args()
+    budgets = {**DEFAULT_STEPS, **{k: int(v) for k, v in (s.split("=") for s in args.steps)}}
+
+    ray.init(num_cpus=4, include_dashboard=False, log_to_driver=False)
+    rows = []
+    out = RESULTS / "learning.json"
+    if out.exists():  # keep earlier runs of other envs/systems/seeds
+        rows = [r for r in json.loads(out.read_text())["results"]
+                if not (r["env"] in args.envs and r["system"] in args.systems and r["seed"] in args.seeds)]  # fmt: skip
+    try:
+        for env in args.envs:
+            for seed in args.seeds:
+                for system in args.systems:
+                    row = run(system, env, seed, budgets[env])
+                    rows.append(row)
+                    print(
+                        f"{env:12s} {system:10s} seed {seed}: best {row['best_return']}, steps to threshold "
+                        f"{row['steps_to_threshold']}, time to threshold {row['wall_s_to_threshold']} s",
+                        flush=True,
+                    )
+                    out.write_text(json.dumps({"results": rows, "machine": _machine()}, indent=1))
+    finally:
+        ray.shutdown()
+    plot(rows, RESULTS / "learning.png")
+    print(f"wrote {out} and {RESULTS / 'learning.png'}")
+
+
+def _machine() -> dict:
+    return {"platform": platform.platform(), "cpus": os.cpu_count(), "python": platform.python_version()}
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,56 @@
+"""Learning runs with real thresholds (the presets in app/presets.py; each run a few minutes).
+
+A run stops as soon as the mean episode return reaches the threshold, or fails when the step budget
+is spent first. The Spider-v0 threshold is the measured rise over a short run (see the test).
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from app.experiment import Experiment
+
+pytestmark = pytest.mark.slow
+
+
+def run(env_name: str, threshold: float, max_steps: int, overrides=None) -> tuple[float, int, float]:
+    """Train until the mean return reaches ``threshold``; returns (best return, steps, first return)."""
+    config = Experiment(env=env_name, seed=0, overrides=overrides or {}).build_config()
+    algo = config.build_algo()
+    best, first, steps = -math.inf, math.nan, 0
+    try:
+        while steps < max_steps:
+            result = algo.train()
+            steps = result["env_runners"].get("num_env_steps_sampled_lifetime", 0) or 0
+            ret = result["env_runners"].get("episode_return_mean", math.nan)
+            if not math.isnan(ret):
+                first = ret if math.isnan(first) else first
+                best = max(best, ret)
+            if best >= threshold:
+                break
+    finally:
+        algo.stop()
+    return best, steps, first
+
+
+def test_cartpole_reaches_450_within_300k_steps(ray_local):
+    best, steps, _ = run("CartPole-v1", 450.0, 300_000)
+    assert best >= 450.0, f"best mean return {best:.1f} after {steps} steps"
+
+
+def test_pendulum_reaches_minus_400_within_500k_steps(ray_local):
+    best, steps, _ = run("Pendulum-v1", -400.0, 500_000)
+    assert best >= -400.0, f"best mean return {best:.1f} after {steps} steps"
+
+
+# Measured on the 2-core machine with the preset and 500-step episodes: the first reported mean return
+# was 451 (random initial policy), 489 after 37k steps, 499 best within 150k steps.
+SPIDER_THRESHOLD = 485.0
+
+
+def test_spider_return_rises(ray_local):
+    """Spider-v0 with 500-step episodes: the mean return rises from ~451 above the measured 485."""
+    best, steps, first = run("Spider-v0", SPIDER_THRESHOLD, 150_000, {"env": {"max_episode_steps": 500}})
+    assert best >= SPIDER_THRESHOLD, f"best {best:.1f} (first {first:.1f}) after {steps} steps"

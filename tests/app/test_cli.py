@@ -1,0 +1,164 @@
+"""drover CLI: one-line errors with exit code 2 before Ray starts; a real short training run."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from app.cli import main
+from app.experiment import UsageError, parse_overrides
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["train", "--env", "Spyder-v0"], "argument --env: invalid choice: 'Spyder-v0'"),
+        (
+            ["train", "--env", "CartPole-v1", "--preset", "fast"],
+            "--preset 'fast' for CartPole-v1; allowed values: default",
+        ),
+        (["train", "--env", "CartPole-v1", "--set", "lr=-1"], "lr = -1; allowed values"),
+        (["train", "--env", "CartPole-v1", "--set", "lrr=1"], "unknown training setting 'lrr'"),
+        (["train", "--env", "Spider-v0", "--set", "env.foo=1"], "unknown env_config key 'foo'"),
+        (["train", "--env", "Spider-v0", "--set", "model.activation=gelu"], "activation 'gelu'"),
+        (["train", "--env", "Spider-v0", "--set", "nokey"], "expected key=value"),
+        (["train", "--env", "Spider-v0", "--num-env-runners", "0"], "--num-env-runners '0'"),
+        (
+            ["train", "--env", "Spider-v0", "--resume", "/nonexistent"],
+            "--resume '/nonexistent': not an RLlib checkpoint",
+        ),
+    ],
+)
+def test_bad_input_is_one_line_and_exit_2_before_ray(argv, message, capsys, monkeypatch):
+    import app.train
+
+    def no_ray(*args, **kwargs):
+        raise AssertionError("Ray was started for bad input")
+
+    monkeypatch.setattr(app.train, "init_ray", no_ray)
+    with pytest.raises(SystemExit) as exc:
+        sys.exit(main(argv))
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert message in err and len(err.splitlines()) == 1, err
+
+
+def test_parse_overrides_sections():
+    assert parse_overrides(["lr=1e-4", "env.friction=[0.5, 1.0]", "model.activation=tanh"]) == {
+        "training": {"lr": 1e-4},
+        "env": {"friction": [0.5, 1.0]},
+        "model": {"activation": "tanh"},
+    }
+    with pytest.raises(UsageError, match="prefix 'foo'"):
+        parse_overrides(["foo.bar=1"])
+
+
+def test_help_has_examples(capsys):
+    with pytest.raises(SystemExit):
+        main(["train", "--help"])
+    assert "examples:" in capsys.readouterr().out
+
+
+def _drover(args: list[str], **kwargs) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env.pop("RAY_ADDRESS", None)
+    return subprocess.Popen(
+        [sys.executable, "-m", "app", *args],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+        **kwargs,
+    )
+
+
+def test_short_training_run_writes_results(tmp_path):
+    out = tmp_path / "run"
+    proc = _drover(
+        [
+            "train",
+            "--env",
+            "CartPole-v1",
+            "--stop-timesteps",
+            "3000",
+            "--output",
+            str(out),
+            "--checkpoint-every",
+            "2",
+            "--set",
+            "model.actor_hiddens=[16]",
+            "model.critic_hiddens=[16]",
+        ]
+    )
+    try:
+        stdout, _ = proc.communicate(timeout=240)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, stdout[-3000:]
+    assert "iter 1 |" in stdout and "steps/s" in stdout and "return" in stdout
+    result = json.loads((out / "result.json").read_text())
+    for key in (
+        "env_steps",
+        "episode_return_mean",
+        "best_episode_return_mean",
+        "wall_s",
+        "env_steps_per_s",
+        "checkpoint",
+        "config",
+    ):
+        assert key in result, key
+    assert result["env_steps"] >= 3000 and Path(result["checkpoint"]).is_dir()
+    rows = list(csv.DictReader(open(out / "progress.csv")))
+    assert len(rows) == result["iterations"] and int(rows[-1]["env_steps"]) == result["env_steps"]
+    assert (out / "learning_curve.png").stat().st_size > 1000
+    assert any((out / "tensorboard").iterdir())
+
+
+def test_sigterm_saves_a_final_checkpoint_and_exits_cleanly(tmp_path):
+    out = tmp_path / "run"
+    proc = _drover(
+        [
+            "train",
+            "--env",
+            "CartPole-v1",
+            "--stop-time-s",
+            "600",
+            "--output",
+            str(out),
+            "--checkpoint-every",
+            "0",
+            "--set",
+            "model.actor_hiddens=[16]",
+            "model.critic_hiddens=[16]",
+        ]
+    )
+    try:
+        deadline = time.time() + 180
+        lines = []
+        while time.time() < deadline:
+            line = proc.stdout.readline()
+            lines.append(line)
+            if line.startswith("iter 3 |"):
+                break
+        proc.send_signal(signal.SIGTERM)
+        rest, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, "".join(lines)[-2000:] + rest[-2000:]
+    result = json.loads((out / "result.json").read_text())
+    assert result["stop_reason"] == "SIGTERM"
+    assert Path(result["checkpoint"]).name == "final" and Path(result["checkpoint"]).is_dir()
