@@ -117,7 +117,8 @@ class ActorCriticModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
 
         self.actor = mlp(obs_dim, cfg["actor_hiddens"], sum(self._leaf_sizes), cfg["activation"], out_gain=0.01)
         n_gauss = sum(n for n, k in zip(self._leaf_sizes, self._leaf_kinds, strict=True) if k == "gauss")
-        self.log_std = nn.Parameter(torch.full((n_gauss,), float(cfg["log_std_init"])))
+        if n_gauss:  # no unused parameter for DDP to wait on when every leaf is Discrete
+            self.log_std = nn.Parameter(torch.full((n_gauss,), float(cfg["log_std_init"])))
         if not self.inference_only:
             self.critic = mlp(obs_dim, cfg["critic_hiddens"], 1, cfg["activation"], out_gain=1.0)
             self.register_buffer("value_mean", torch.zeros(()))

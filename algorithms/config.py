@@ -66,6 +66,14 @@ _UNUSED_INHERITED = {
     "replay_buffer_num_slots": 0,
     "minibatch_buffer_size": 1,
     "num_multi_gpu_tower_stacks": 1,
+    "opt_type": "adam",
+    "decay": 0.99,
+    "momentum": 0.0,
+    "epsilon": 0.1,
+    "_lr_vf": 0.0005,
+    "learner_queue_timeout": 300,
+    # Shuffling rows between passes would break the time-major trajectory layout V-trace needs.
+    "shuffle_batch_per_epoch": False,
 }
 
 
@@ -148,7 +156,7 @@ class VTracePPOConfig(IMPALAConfig):
             self._value_error(f"max_policy_lag = {self.max_policy_lag!r}; allowed values: None or an int >= 0")
         if not (isinstance(self.learner_queue_size, int) and self.learner_queue_size >= 1):
             self._value_error(f"learner_queue_size = {self.learner_queue_size!r}; allowed values: an int >= 1")
-        if not (isinstance(self.broadcast_interval, int) and self.broadcast_interval >= 1):
+        if not (isinstance(self.broadcast_interval, int) and 1 <= self.broadcast_interval):
             self._value_error(f"broadcast_interval = {self.broadcast_interval!r}; allowed values: an int >= 1")
         if self.grad_clip is not None and self.grad_clip_by != "global_norm":
             self._value_error(f"grad_clip_by = {self.grad_clip_by!r}; allowed values: 'global_norm'")

@@ -18,6 +18,7 @@ from __future__ import annotations
 from typing import Any
 
 import torch
+from ray.rllib.algorithms.impala import impala_learner
 from ray.rllib.algorithms.impala.torch.impala_torch_learner import IMPALATorchLearner
 from ray.rllib.algorithms.impala.torch.vtrace_torch_v2 import make_time_major
 from ray.rllib.core import ALL_MODULES
@@ -39,7 +40,9 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
 
     def build(self) -> None:
         self._learner_thread_in_queue = DropOldestQueue(
-            maxsize=self.config.learner_queue_size, size_of=lambda item: int(item[0].env_steps())
+            maxsize=self.config.learner_queue_size,
+            size_of=lambda item: int(item[0].env_steps()) if isinstance(item, tuple) else 0,
+            on_drop=self._count_dropped_batch_as_done,
         )
         super().build()
         self._popart: dict[str, PopArt] = {}
@@ -47,6 +50,15 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
         self._last_targets: dict[str, torch.Tensor] = {}
         self._last_kl: dict[str, float] = {}
         self._queue_dropped_logged = 0
+
+    def _count_dropped_batch_as_done(self, item: Any) -> None:
+        """An evicted batch never reaches the learner thread: count it toward the aggregation that
+        ``IMPALALearner.update()`` waits for, or that wait would never end."""
+        with self._num_updates_lock:
+            self._num_updates += 1
+            if self._num_updates >= impala_learner.BATCHES_PER_AGGREGATION:
+                self._num_updates = 0
+                self._agg_event.set()
 
     # --- per batch, before the passes -----------------------------------------------------------
     def _create_iterator_if_necessary(self, *, training_data, **kwargs):
@@ -152,7 +164,7 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
             cfg = self.config.get_config_for_module(mid)
             module = self.module[mid].unwrapped()
             targets = self._last_targets.pop(mid)
-            if cfg.normalize_values and targets.numel():
+            if cfg.normalize_values:  # also with no targets: every rank must join PopArt's all-reduce
                 popart = self._popart.setdefault(mid, PopArt(beta=cfg.value_norm_beta))
                 popart.update(targets, module.value_mean, module.value_std, module.critic[-1])
             if cfg.use_kl_loss:

@@ -19,8 +19,8 @@ import torch
 
 
 def masked_mean(x: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """Σ w x / max(Σ w, 1)."""
-    return (x * weights).sum() / weights.sum().clamp(min=1.0)
+    """Σ w x / max(Σ w, 1); steps with w = 0 contribute nothing, even if x is inf or NaN there."""
+    return torch.where(weights > 0, x * weights, torch.zeros_like(x)).sum() / weights.sum().clamp(min=1.0)
 
 
 def normalize_advantages(advantages: torch.Tensor, weights: torch.Tensor, eps: float = 1e-8) -> torch.Tensor:
@@ -34,7 +34,7 @@ def clipped_surrogate_loss(
     logp: torch.Tensor, prox_logp: torch.Tensor, advantages: torch.Tensor, weights: torch.Tensor, clip_param: float
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """``L^CLIP`` and the fraction of weighted steps whose ratio lies outside ``[1 − ε, 1 + ε]``."""
-    ratio = torch.exp(logp - prox_logp)
+    ratio = torch.exp(torch.clamp(logp - prox_logp, max=20.0))  # finite, so 0-weight steps get 0 gradient
     surrogate = torch.minimum(ratio * advantages, ratio.clamp(1.0 - clip_param, 1.0 + clip_param) * advantages)
     clipped = ((ratio - 1.0).abs() > clip_param).to(ratio.dtype)
     return -masked_mean(surrogate, weights), masked_mean(clipped, weights)

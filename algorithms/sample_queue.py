@@ -3,6 +3,8 @@
 ``put`` never blocks the producer (the learner's ``update()``, fed by the env runners): when the
 queue holds ``maxsize`` batches the oldest is evicted and its env steps are counted as dropped.
 ``get`` blocks on a condition variable (no polling), so an idle learner thread costs no CPU.
+``on_drop`` is called (under the queue's lock) for each evicted item, so that a consumer that counts
+finished items (IMPALA's aggregation counter) can count an evicted one as finished.
 """
 
 from __future__ import annotations
@@ -15,11 +17,14 @@ from typing import Any
 class DropOldestQueue(queue.Queue):
     """``queue.Queue`` whose ``put`` evicts the oldest item instead of blocking when full."""
 
-    def __init__(self, maxsize: int, size_of: Callable[[Any], int]) -> None:
+    def __init__(
+        self, maxsize: int, size_of: Callable[[Any], int], on_drop: Callable[[Any], None] | None = None
+    ) -> None:
         if maxsize < 1:
             raise ValueError(f"learner_queue_size must be >= 1, got {maxsize}")
         super().__init__(maxsize=maxsize)
         self._size_of = size_of
+        self._on_drop = on_drop
         self.dropped_items = 0
         self.dropped_steps = 0
 
@@ -30,6 +35,8 @@ class DropOldestQueue(queue.Queue):
                 self.unfinished_tasks -= 1
                 self.dropped_items += 1
                 self.dropped_steps += self._size_of(oldest)
+                if self._on_drop is not None:
+                    self._on_drop(oldest)
             self._put(item)
             self.unfinished_tasks += 1
             self.not_empty.notify()

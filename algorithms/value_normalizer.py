@@ -32,14 +32,15 @@ class PopArt:
     @torch.no_grad()
     def update(self, targets: torch.Tensor, mean: torch.Tensor, std: torch.Tensor, head: nn.Linear) -> None:
         """Fold ``targets`` into the statistics held in ``mean``/``std`` (in place); rescale ``head``."""
-        targets = targets.detach().to(mean.dtype)
-        moments = torch.stack([targets.mean(), (targets**2).mean()])
-        if dist.is_available() and dist.is_initialized():  # several learners: one set of statistics
-            dist.all_reduce(moments)
-            moments /= dist.get_world_size()
+        targets = targets.detach().to(mean.dtype).reshape(-1)
+        sums = torch.stack([targets.sum(), (targets**2).sum(), torch.tensor(float(targets.numel()), dtype=mean.dtype)])
+        if dist.is_available() and dist.is_initialized():  # several learners: every rank joins, one set of statistics
+            dist.all_reduce(sums)
+        if sums[2] == 0:
+            return
         old_mean, old_std = mean.clone(), std.clone()
-        new_mean = (1 - self.beta) * old_mean + self.beta * moments[0]
-        second_moment = (1 - self.beta) * (old_std**2 + old_mean**2) + self.beta * moments[1]
+        new_mean = (1 - self.beta) * old_mean + self.beta * sums[0] / sums[2]
+        second_moment = (1 - self.beta) * (old_std**2 + old_mean**2) + self.beta * sums[1] / sums[2]
         new_std = torch.sqrt(torch.clamp(second_moment - new_mean**2, min=self.epsilon**2))
         head.weight.mul_(old_std / new_std)
         head.bias.mul_(old_std).add_(old_mean - new_mean).div_(new_std)

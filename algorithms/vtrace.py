@@ -57,9 +57,10 @@ def vtrace(
     rhos = ratios if clip_rho_threshold is None else ratios.clamp(max=clip_rho_threshold)
     cs = lambda_ * (ratios if clip_c_threshold is None else ratios.clamp(max=clip_c_threshold))
     pg_rhos = ratios if clip_pg_rho_threshold is None else ratios.clamp(max=clip_pg_rho_threshold)
-    if mask is not None:
-        mask = mask.to(dtype)
-        rhos, cs, pg_rhos = rhos * mask, cs * mask, pg_rhos * mask
+    if mask is not None:  # where(), not a product: a masked step's ratio may overflow to inf
+        keep = mask > 0
+        zero = torch.zeros((), dtype=dtype, device=values.device)
+        rhos, cs, pg_rhos = torch.where(keep, rhos, zero), torch.where(keep, cs, zero), torch.where(keep, pg_rhos, zero)
 
     values_tp1 = torch.cat([values[1:], bootstrap_value.unsqueeze(0)], dim=0)
     deltas = rhos * (rewards + discounts * values_tp1 - values)

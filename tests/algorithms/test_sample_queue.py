@@ -43,3 +43,11 @@ def test_task_done_accounting_survives_eviction():
 def test_rejects_bad_size():
     with pytest.raises(ValueError, match="learner_queue_size"):
         DropOldestQueue(maxsize=0, size_of=len)
+
+
+def test_on_drop_sees_each_evicted_item():
+    dropped = []
+    q = DropOldestQueue(maxsize=2, size_of=lambda item: 1, on_drop=dropped.append)
+    for i in range(5):
+        q.put(i)
+    assert dropped == [0, 1, 2]

@@ -28,3 +28,10 @@ def test_rejects_bad_beta():
 
     with pytest.raises(ValueError, match="value_norm_beta"):
         PopArt(beta=0.0)
+
+
+def test_empty_targets_leave_statistics_alone():
+    head = nn.Linear(2, 1)
+    mean, std = torch.tensor(1.0), torch.tensor(2.0)
+    PopArt(beta=0.5).update(torch.zeros(0), mean, std, head)
+    assert float(mean) == 1.0 and float(std) == 2.0

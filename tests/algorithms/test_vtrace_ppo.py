@@ -119,6 +119,12 @@ def test_observation_filter_is_restored_into_remote_runners(ray_local, tmp_path,
         restored.restore_from_path(checkpoint)
     try:
         assert _remote_filter_stats(restored) == [expected, expected]
+        server = restored._env_runner_state_server
+        if server is not None:  # what runners pull next is the restored state, not the pre-restore one
+            import ray
+
+            assert _filter_stats(ray.get(server.pull.remote())) == expected
+        restored.train()  # and training goes on from it
     finally:
         restored.stop()
 
