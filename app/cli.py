@@ -22,40 +22,18 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"drover: error: {message}\n")
 
 
-def _positive_int(name: str):
-    def parse(text: str) -> int:
+def _number(name: str, kind: type, minimum: float, inclusive: bool = True):
+    """An argparse type: ``kind`` (int or float) at least (or above) ``minimum``, else a one-line error."""
+    bound = f">= {minimum}" if inclusive else f"> {minimum}"
+    expected = f"expected {'an integer' if kind is int else 'a number'} {bound}"
+
+    def parse(text: str):
         try:
-            value = int(text)
+            value = kind(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected a positive integer") from None
-        if value < 1:
-            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected a positive integer")
-        return value
-
-    return parse
-
-
-def _nonneg_int(name: str):
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected an integer >= 0") from None
-        if value < 0:
-            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected an integer >= 0")
-        return value
-
-    return parse
-
-
-def _positive_float(name: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected a positive number") from None
-        if not value > 0:
-            raise argparse.ArgumentTypeError(f"{name} {text!r}: expected a positive number")
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: {expected}") from None
+        if value < minimum or (value == minimum and not inclusive):
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: {expected}")
         return value
 
     return parse
@@ -68,16 +46,18 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     t.add_argument("--env", required=True, choices=list(PRESETS), help="environment name")
     t.add_argument("--preset", default="default", help="preset name (see app/presets.py)")
-    t.add_argument("--stop-timesteps", type=_positive_int("--stop-timesteps"), help="env steps budget")
+    t.add_argument("--stop-timesteps", type=_number("--stop-timesteps", int, 1), help="env steps budget")
     t.add_argument("--stop-return", type=float, help="stop once the mean episode return reaches this")
-    t.add_argument("--stop-time-s", type=_positive_float("--stop-time-s"), help="wall-clock budget in seconds")
-    t.add_argument("--num-env-runners", type=_positive_int("--num-env-runners"), default=1)
-    t.add_argument("--num-envs-per-runner", type=_positive_int("--num-envs-per-runner"))
-    t.add_argument("--num-learners", type=_nonneg_int("--num-learners"), default=0,
+    t.add_argument(
+        "--stop-time-s", type=_number("--stop-time-s", float, 0.0, inclusive=False), help="wall-clock budget in seconds"
+    )
+    t.add_argument("--num-env-runners", type=_number("--num-env-runners", int, 1), default=1)
+    t.add_argument("--num-envs-per-runner", type=_number("--num-envs-per-runner", int, 1))
+    t.add_argument("--num-learners", type=_number("--num-learners", int, 0), default=0,
                    help="0: one learner in the driver process; N: N remote learners (DDP)")  # fmt: skip
     t.add_argument("--seed", type=int)
     t.add_argument("--output", type=Path, default=Path("runs/latest"), help="results directory")
-    t.add_argument("--checkpoint-every", type=_nonneg_int("--checkpoint-every"), default=10,
+    t.add_argument("--checkpoint-every", type=_number("--checkpoint-every", int, 0), default=10,
                    help="iterations between checkpoints (0: only the final one)")  # fmt: skip
     t.add_argument("--resume", type=Path, help="checkpoint directory to continue from")
     t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",

@@ -14,6 +14,25 @@ Preset = dict[str, Any]
 
 _SMALL_MLP = {"actor_hiddens": [64, 64], "critic_hiddens": [64, 64]}
 
+
+def _control_preset(env_config: dict[str, Any], lr: float, stop_timesteps: int) -> Preset:
+    """The shared shape of the Spider and Driving presets: 8 envs per runner, 2048-step batches."""
+    return {
+        "env_config": env_config,
+        "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 64},
+        "training": {
+            "lr": lr,
+            "gamma": 0.99,
+            "lambda_": 0.95,
+            "train_batch_size_per_learner": 2048,
+            "num_epochs": 4,
+            "normalize_observations": True,
+        },
+        "model": {"actor_hiddens": [128, 128], "critic_hiddens": [128, 128]},
+        "stop_timesteps": stop_timesteps,
+    }
+
+
 PRESETS: dict[str, dict[str, Preset]] = {
     "CartPole-v1": {
         "default": {
@@ -39,53 +58,13 @@ PRESETS: dict[str, dict[str, Preset]] = {
             "stop_timesteps": 500_000,
         },
     },
-    "Spider-v0": {
-        "default": {
-            "env_config": {"ctrl_cost_weight": 0.01},
-            "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 64},
-            "training": {
-                "lr": 3e-5,
-                "gamma": 0.99,
-                "lambda_": 0.95,
-                "train_batch_size_per_learner": 2048,
-                "num_epochs": 4,
-                "normalize_observations": True,
-            },
-            "model": {"actor_hiddens": [128, 128], "critic_hiddens": [128, 128]},
-            "stop_timesteps": 5_000_000,
-        },
-    },
-    "Driving-v0": {
-        "default": {
-            "env_config": {},
-            "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 64},
-            "training": {
-                "lr": 3e-4,
-                "gamma": 0.99,
-                "lambda_": 0.95,
-                "train_batch_size_per_learner": 2048,
-                "num_epochs": 4,
-                "normalize_observations": True,
-            },
-            "model": {"actor_hiddens": [128, 128], "critic_hiddens": [128, 128]},
-            "stop_timesteps": 2_000_000,
-        },
-        "discrete-controls": {
-            "env_config": {"discrete_controls": True},
-            "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 64},
-            "training": {
-                "lr": 3e-4,
-                "gamma": 0.99,
-                "lambda_": 0.95,
-                "train_batch_size_per_learner": 2048,
-                "num_epochs": 4,
-                "normalize_observations": True,
-            },
-            "model": {"actor_hiddens": [128, 128], "critic_hiddens": [128, 128]},
-            "stop_timesteps": 2_000_000,
-        },
-    },
+    "Spider-v0": {"default": _control_preset({"ctrl_cost_weight": 0.01}, lr=3e-5, stop_timesteps=5_000_000)},
+    "Driving-v0": {"default": _control_preset({}, lr=3e-4, stop_timesteps=2_000_000)},
 }
+
+
+PRESETS["Driving-v0"]["discrete-controls"] = copy.deepcopy(PRESETS["Driving-v0"]["default"])
+PRESETS["Driving-v0"]["discrete-controls"]["env_config"]["discrete_controls"] = True
 
 
 def get_preset(env: str, name: str = "default") -> Preset:
