@@ -11,7 +11,8 @@ setting                         default    meaning
 ``vtrace_clip_c_threshold``     1.0        c̄, truncation of the trace coefficients
 ``vtrace_clip_pg_rho_threshold``1.0        ρ̄_pg, truncation of the policy-gradient IS weights
 ``clip_param``                  0.2        PPO ε: ratio ``π_θ / π_prox`` clipped to ``[1 − ε, 1 + ε]``
-``num_epochs``                  2          passes over each train batch (bounded by ``max_num_epochs``)
+``num_epochs``                  2          passes over each train batch (at most 32)
+``minibatch_size``              None       rows per gradient step (a multiple of the rollout length)
 ``vf_loss_coeff``               0.5        c_V
 ``entropy_coeff``               0.0        c_H, a float or a schedule ``[[t0, v0], [t1, v1], ...]``
 ``use_kl_loss``                 False      add ``β KL(μ ‖ π_θ)``; β adapts toward ``kl_target``
@@ -147,10 +148,15 @@ class VTracePPOConfig(IMPALAConfig):
             self._check_range("entropy_coeff", self.entropy_coeff, 0.0, 1e3)
         if not (isinstance(self.num_epochs, int) and 1 <= self.num_epochs <= MAX_NUM_EPOCHS):
             self._value_error(f"num_epochs = {self.num_epochs!r}; allowed values: an int in [1, {MAX_NUM_EPOCHS}]")
-        if self.minibatch_size is not None:
+        T = self.get_rollout_fragment_length() if self.rollout_fragment_length != "auto" else None
+        if self.minibatch_size is not None and not (
+            isinstance(self.minibatch_size, int) and T and self.minibatch_size % T == 0
+            and self.minibatch_size <= self.train_batch_size_per_learner
+        ):  # fmt: skip
             self._value_error(
-                f"minibatch_size = {self.minibatch_size!r}; allowed values: None (each pass uses the whole "
-                "batch, so every trajectory chunk keeps its bootstrap value)"
+                f"minibatch_size = {self.minibatch_size!r}; allowed values: None (whole batch per pass) or a "
+                f"multiple of rollout_fragment_length ({self.rollout_fragment_length}) up to "
+                f"train_batch_size_per_learner ({self.train_batch_size_per_learner})"
             )
         if self.max_policy_lag is not None and not (isinstance(self.max_policy_lag, int) and self.max_policy_lag >= 0):
             self._value_error(f"max_policy_lag = {self.max_policy_lag!r}; allowed values: None or an int >= 0")

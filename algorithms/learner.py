@@ -100,6 +100,10 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
 
         mask = tm(batch[Columns.LOSS_MASK].float())
         weights = tm(batch[FRESH])
+        # The last time-major step has no successor in this (mini)batch: its bootstrap value would be
+        # arbitrary, so it is treated like a bootstrap-only step (the step before still uses its V).
+        mask[-1, -1] = 0.0
+        weights = weights * mask
         dist = module.get_train_action_dist_cls().from_logits(fwd_out[Columns.ACTION_DIST_INPUTS])
         logp = tm(dist.logp(batch[Columns.ACTIONS]))
         prox_logp = tm(batch[PROX_LOGP])

@@ -15,14 +15,16 @@ Preset = dict[str, Any]
 _SMALL_MLP = {"actor_hiddens": [64, 64], "critic_hiddens": [64, 64]}
 
 
-def _control_preset(env_config: dict[str, Any], lr: float, stop_timesteps: int) -> Preset:
-    """The shared shape of the Spider and Driving presets: 8 envs per runner, 2048-step batches."""
+def _control_preset(env_config: dict[str, Any], lr: float, gamma: float, stop_timesteps: int) -> Preset:
+    """The shared shape of the Spider and Driving presets: 8 envs per runner, 2048-step batches cut
+    into 4 minibatches of 512 steps (whole 64-step rows), 4 passes."""
     return {
         "env_config": env_config,
         "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 64},
         "training": {
             "lr": lr,
-            "gamma": 0.99,
+            "gamma": gamma,
+            "minibatch_size": 512,
             "lambda_": 0.95,
             "train_batch_size_per_learner": 2048,
             "num_epochs": 4,
@@ -38,7 +40,7 @@ PRESETS: dict[str, dict[str, Preset]] = {
         "default": {
             "env_config": {},
             "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 32},
-            "training": {"lr": 5e-4, "train_batch_size_per_learner": 512, "num_epochs": 2},
+            "training": {"lr": 3e-4, "train_batch_size_per_learner": 512, "num_epochs": 4, "minibatch_size": 128},
             "model": _SMALL_MLP,
             "stop_timesteps": 300_000,
         },
@@ -58,8 +60,10 @@ PRESETS: dict[str, dict[str, Preset]] = {
             "stop_timesteps": 500_000,
         },
     },
-    "Spider-v0": {"default": _control_preset({"ctrl_cost_weight": 0.01}, lr=3e-5, stop_timesteps=5_000_000)},
-    "Driving-v0": {"default": _control_preset({}, lr=3e-4, stop_timesteps=2_000_000)},
+    "Spider-v0": {
+        "default": _control_preset({"ctrl_cost_weight": 0.01}, lr=1e-4, gamma=0.998, stop_timesteps=5_000_000)
+    },
+    "Driving-v0": {"default": _control_preset({}, lr=3e-4, gamma=0.99, stop_timesteps=2_000_000)},
 }
 
 

@@ -36,7 +36,7 @@ def test_defaults_validate_and_use_our_classes():
         ({"lr": 0.0}, "lr = 0.0"),
         ({"value_norm_beta": 2.0}, "value_norm_beta"),
         ({"normalize_values": "yes"}, "normalize_values = 'yes'; allowed values: True, False"),
-        ({"minibatch_size": 64}, "minibatch_size = 64"),
+        ({"minibatch_size": 100}, "minibatch_size.*100"),
         ({"_separate_vf_optimizer": True}, "_separate_vf_optimizer = True is not used by VTracePPO"),
         ({"entropy_coeff": -1.0}, "entropy_coeff"),
         ({"timeout_s_sampler_manager": 0.0}, "timeout_s_sampler_manager"),

@@ -32,6 +32,7 @@ def run(env_name: str, threshold: float, max_steps: int, overrides=None) -> tupl
                 break
     finally:
         algo.stop()
+    print(f"{env_name}: first {first:.1f}, best {best:.1f} after {steps} env steps")
     return best, steps, first
 
 
@@ -45,12 +46,13 @@ def test_pendulum_reaches_minus_400_within_500k_steps(ray_local):
     assert best >= -400.0, f"best mean return {best:.1f} after {steps} steps"
 
 
-# Measured on the 2-core machine with the preset and 500-step episodes: the first reported mean return
-# was 451 (random initial policy), 489 after 37k steps, 499 best within 150k steps.
-SPIDER_THRESHOLD = 485.0
+# Measured on the 2-core machine with the preset and 500-step episodes: first reported mean return 464
+# (near-initial policy), 571 after 28k env steps, 578 best within 150k. A return above 500 needs forward
+# progress: the healthy bonus is at most 1 per step and the other terms are costs, except ẋ.
+SPIDER_THRESHOLD = 540.0
 
 
 def test_spider_return_rises(ray_local):
-    """Spider-v0 with 500-step episodes: the mean return rises from ~451 above the measured 485."""
+    """Spider-v0 with 500-step episodes: the mean return rises from ~464 above the measured 540."""
     best, steps, first = run("Spider-v0", SPIDER_THRESHOLD, 150_000, {"env": {"max_episode_steps": 500}})
     assert best >= SPIDER_THRESHOLD, f"best {best:.1f} (first {first:.1f}) after {steps} steps"

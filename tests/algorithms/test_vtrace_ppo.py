@@ -153,3 +153,12 @@ def test_driving_dict_spaces_train(ray_local, env_config):
         assert np.isfinite(learner(result)["policy_loss"])
     finally:
         algo.stop()
+
+
+def test_minibatches_of_whole_rows_train(ray_local):
+    algo = small_config(minibatch_size=64, num_epochs=2).build_algo()
+    try:
+        result = train_until(algo, lambda r: "policy_loss" in learner(r))
+        assert np.isfinite(learner(result)["policy_loss"]) and np.isfinite(learner(result)["vf_loss"])
+    finally:
+        algo.stop()
