@@ -48,7 +48,7 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
         self._popart: dict[str, PopArt] = {}
         self._kl_coeff: dict[str, float] = {}
         self._last_targets: dict[str, torch.Tensor] = {}
-        self._last_kl: dict[str, float] = {}
+        self._last_kl: dict[str, torch.Tensor] = {}
         self._queue_dropped_logged = 0
 
     def _count_dropped_batch_as_done(self, item: Any) -> None:
@@ -72,7 +72,8 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
     def _prepare_batch(self, mid: str, b: Any) -> None:
         cfg = self.config.get_config_for_module(mid)
         module = self.module[mid].unwrapped()
-        dist = module.get_train_action_dist_cls().from_logits(module.forward_train(b)[Columns.ACTION_DIST_INPUTS])
+        inputs = module.forward_inference(b)[Columns.ACTION_DIST_INPUTS]  # actor only: no critic pass needed
+        dist = module.get_train_action_dist_cls().from_logits(inputs)
         b[PROX_LOGP] = dist.logp(b[Columns.ACTIONS]).detach()
         mask = b[Columns.LOSS_MASK].bool()
         lag = (self._weights_seq_no - b[WEIGHTS_SEQ_NO]).float()
@@ -137,10 +138,11 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
 
         with torch.no_grad():
             ratio = torch.exp(prox_logp - behaviour_logp)
-            rho_clipped = (ratio > config.vtrace_clip_rho_threshold).float() if config.vtrace_clip_rho_threshold else 0
+            rho_bar = config.vtrace_clip_rho_threshold
+            rho_clipped = (ratio > rho_bar).float() if rho_bar is not None else torch.zeros_like(ratio)
             explained_var = 1.0 - torch.var((vt.vs - values)[mask > 0]) / torch.var(vt.vs[mask > 0]).clamp(min=1e-8)
         self._last_targets[module_id] = vt.vs[weights > 0].detach()
-        self._last_kl[module_id] = float(kl.detach())
+        self._last_kl[module_id] = kl.detach()  # read (one device sync) only when β adapts
         self.metrics.log_dict(
             {
                 "policy_loss": policy_loss,
@@ -150,7 +152,7 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
                 "kl_coeff": self._kl_coeff.get(module_id, config.kl_coeff) if config.use_kl_loss else 0.0,
                 "ppo_clip_fraction": clip_fraction,
                 "rho_mean": masked_mean(ratio, mask),
-                "rho_clip_fraction": masked_mean(rho_clipped * torch.ones_like(ratio), mask),
+                "rho_clip_fraction": masked_mean(rho_clipped, mask),
                 "vs_mean": masked_mean(vt.vs, mask),
                 "value_mean": mu,
                 "value_std": sigma,
@@ -172,7 +174,7 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
                 popart = self._popart.setdefault(mid, PopArt(beta=cfg.value_norm_beta))
                 popart.update(targets, module.value_mean, module.value_std, module.critic[-1])
             if cfg.use_kl_loss:
-                self._kl_coeff[mid] = adapt_kl_coeff(self._kl_coeff.get(mid, cfg.kl_coeff), self._last_kl[mid],
+                self._kl_coeff[mid] = adapt_kl_coeff(self._kl_coeff.get(mid, cfg.kl_coeff), float(self._last_kl[mid]),
                                                      cfg.kl_target)  # fmt: skip
 
     def get_state(self, *args, **kwargs) -> dict[str, Any]:

@@ -162,3 +162,12 @@ def test_minibatches_of_whole_rows_train(ray_local):
         assert np.isfinite(learner(result)["policy_loss"]) and np.isfinite(learner(result)["vf_loss"])
     finally:
         algo.stop()
+
+
+def test_kl_penalty_coefficient_adapts(ray_local):
+    algo = small_config(use_kl_loss=True, kl_coeff=0.2, kl_target=1e-6).build_algo()
+    try:
+        result = train_until(algo, lambda r: learner(r).get("kl_coeff", 0.2) > 0.2)
+        assert learner(result)["kl_coeff"] > 0.2  # measured KL far above the tiny target: β grows
+    finally:
+        algo.stop()
