@@ -166,6 +166,7 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
     # --- per batch, after the passes ------------------------------------------------------------
     def after_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
         super().after_gradient_based_update(timesteps=timesteps)
+        self.metrics.log_value((ALL_MODULES, "num_learner_updates"), 1, reduce="lifetime_sum")
         for mid in list(self._last_targets):
             cfg = self.config.get_config_for_module(mid)
             module = self.module[mid].unwrapped()

@@ -3,17 +3,32 @@
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
+from app.evaluate import VIDEO_SUFFIXES
 from app.experiment import Experiment, UsageError, parse_overrides
+from app.placement import PLACEMENTS
 from app.presets import PRESETS
+from app.tune_search import DISTRIBUTIONS, SCHEDULERS
 
 TRAIN_EXAMPLES = """examples:
   drover train --env Spider-v0 --stop-time-s 540
   drover train --env CartPole-v1 --stop-return 450 --output runs/cartpole
   drover train --env Driving-v0 --preset discrete-controls --num-env-runners 4 --set lr=1e-4 env.friction=0.8
   drover train --env Spider-v0 --resume runs/spider/checkpoints/final --stop-timesteps 2000000
+"""
+
+TUNE_EXAMPLES = """examples:
+  drover tune --env CartPole-v1 --num-samples 8 --search lr=loguniform:1e-4:1e-3 entropy_coeff=choice:0,0.01
+  drover tune --env Spider-v0 --scheduler pbt --num-samples 4 --max-concurrent 2 --search lr=loguniform:3e-5:3e-4
+  drover tune --env CartPole-v1 --output runs/tune --resume   # continue an interrupted search
+"""
+
+EVALUATE_EXAMPLES = """examples:
+  drover evaluate --checkpoint runs/spider/checkpoints/final --episodes 10 --deterministic
+  drover evaluate --checkpoint runs/driving/checkpoints/final --video runs/driving/drive.mp4
 """
 
 
@@ -39,29 +54,80 @@ def _number(name: str, kind: type, minimum: float, inclusive: bool = True):
     return parse
 
 
+def _add_experiment_args(p: argparse.ArgumentParser) -> None:
+    """The flags that pick an experiment (shared by train and tune)."""
+    p.add_argument("--env", required=True, choices=list(PRESETS), help="environment name")
+    p.add_argument("--preset", default="default", help="preset name (see app/presets.py)")
+    p.add_argument("--num-env-runners", type=_number("--num-env-runners", int, 1), default=1)
+    p.add_argument("--num-envs-per-runner", type=_number("--num-envs-per-runner", int, 1))
+    p.add_argument("--num-learners", type=_number("--num-learners", int, 0), default=0,
+                   help="0: one learner in the driver process; N: N remote learners (DDP)")  # fmt: skip
+    p.add_argument("--placement", choices=PLACEMENTS, default="any",
+                   help="any: wherever CPUs are free; resources: runners/learners need drover_env_runner/"
+                   "drover_learner node resources (see cluster.yaml)")  # fmt: skip
+    p.add_argument("--seed", type=int)
+    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                   help="overrides: training settings (lr=1e-4), env.KEY, model.KEY, env_runners.KEY, "
+                   "learners.KEY")  # fmt: skip
+
+
+def _experiment(args: argparse.Namespace) -> Experiment:
+    return Experiment(
+        env=args.env,
+        preset=args.preset,
+        seed=args.seed,
+        num_env_runners=args.num_env_runners,
+        num_envs_per_runner=args.num_envs_per_runner,
+        num_learners=args.num_learners,
+        placement=args.placement,
+        overrides=parse_overrides(args.set),
+    )
+
+
+def _video_path(text: str) -> Path:
+    path = Path(text)
+    if path.suffix not in VIDEO_SUFFIXES:
+        raise argparse.ArgumentTypeError(f"--video {text!r}: allowed suffixes: {', '.join(VIDEO_SUFFIXES)}")
+    return path
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="drover", description="Drover: asynchronous V-trace PPO training on Ray RLlib.")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
-    t = sub.add_parser("train", help="train an agent", epilog=TRAIN_EXAMPLES,
-                       formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
-    t.add_argument("--env", required=True, choices=list(PRESETS), help="environment name")
-    t.add_argument("--preset", default="default", help="preset name (see app/presets.py)")
+    raw = argparse.RawDescriptionHelpFormatter
+
+    t = sub.add_parser("train", help="train an agent", epilog=TRAIN_EXAMPLES, formatter_class=raw)
+    _add_experiment_args(t)
     t.add_argument("--stop-timesteps", type=_number("--stop-timesteps", int, 1), help="env steps budget")
     t.add_argument("--stop-return", type=float, help="stop once the mean episode return reaches this")
     t.add_argument(
         "--stop-time-s", type=_number("--stop-time-s", float, 0.0, inclusive=False), help="wall-clock budget in seconds"
     )
-    t.add_argument("--num-env-runners", type=_number("--num-env-runners", int, 1), default=1)
-    t.add_argument("--num-envs-per-runner", type=_number("--num-envs-per-runner", int, 1))
-    t.add_argument("--num-learners", type=_number("--num-learners", int, 0), default=0,
-                   help="0: one learner in the driver process; N: N remote learners (DDP)")  # fmt: skip
-    t.add_argument("--seed", type=int)
     t.add_argument("--output", type=Path, default=Path("runs/latest"), help="results directory")
+    t.add_argument("--name", help="experiment name tagging the dashboard metrics (default: the output dir's name)")
     t.add_argument("--checkpoint-every", type=_number("--checkpoint-every", int, 0), default=10,
                    help="iterations between checkpoints (0: only the final one)")  # fmt: skip
     t.add_argument("--resume", type=Path, help="checkpoint directory to continue from")
-    t.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="overrides: training settings (lr=1e-4), env.KEY, model.KEY, env_runners.KEY")  # fmt: skip
+
+    s = sub.add_parser("tune", help="search hyper-parameters with Ray Tune", epilog=TUNE_EXAMPLES, formatter_class=raw)
+    _add_experiment_args(s)
+    s.add_argument("--num-samples", type=_number("--num-samples", int, 1), default=4, help="trials to run")
+    s.add_argument("--scheduler", choices=SCHEDULERS, default="asha", help="trial scheduler")
+    s.add_argument("--search", nargs="*", default=[], metavar="KEY=DIST:ARGS",
+                   help=f"search terms; DIST one of {', '.join(DISTRIBUTIONS)}")  # fmt: skip
+    s.add_argument("--max-concurrent", type=_number("--max-concurrent", int, 1), default=1,
+                   help="trials running at once")  # fmt: skip
+    s.add_argument("--stop-timesteps", type=_number("--stop-timesteps", int, 1), help="env steps per trial")
+    s.add_argument("--output", type=Path, default=Path("runs/tune"), help="results directory")
+    s.add_argument("--resume", action="store_true", help="continue the interrupted search stored in --output")
+
+    e = sub.add_parser("evaluate", help="evaluate a checkpoint", epilog=EVALUATE_EXAMPLES, formatter_class=raw)
+    e.add_argument("--checkpoint", type=Path, required=True, help="checkpoint directory written by drover train")
+    e.add_argument("--episodes", type=_number("--episodes", int, 1), default=5)
+    e.add_argument("--video", type=_video_path, help="record the first episode to FILE.mp4 or FILE.gif")
+    e.add_argument("--deterministic", action="store_true", help="take the mean / most likely action")
+    e.add_argument("--seed", type=int, default=0, help="seed of the first episode (then +1 per episode)")
+    e.add_argument("--output", type=Path, help="JSON report (default: CHECKPOINT/../evaluation.json)")
     return parser
 
 
@@ -71,21 +137,32 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "train":
             from app.train import StopConditions, train
 
-            experiment = Experiment(
-                env=args.env,
-                preset=args.preset,
-                seed=args.seed,
-                num_env_runners=args.num_env_runners,
-                num_envs_per_runner=args.num_envs_per_runner,
-                num_learners=args.num_learners,
-                overrides=parse_overrides(args.set),
-            )
+            experiment = _experiment(args)
             stop = StopConditions(args.stop_timesteps, args.stop_return, args.stop_time_s)
             if stop.timesteps is None and stop.episode_return is None and stop.time_s is None:
                 stop.timesteps = experiment.resolved()["stop_timesteps"]
-            summary = train(experiment, stop, args.output, args.checkpoint_every, args.resume)
+            summary = train(experiment, stop, args.output, args.checkpoint_every, args.resume, name=args.name)
             print(f"result: {args.output / 'result.json'} (return {summary['episode_return_mean']}, "
                   f"{summary['env_steps']:,} steps in {summary['wall_s']:.0f} s)")  # fmt: skip
+        elif args.command == "tune":
+            from app.tune_search import parse_search, run_search
+
+            experiment = _experiment(args)
+            stop_timesteps = args.stop_timesteps or experiment.resolved()["stop_timesteps"]
+            summary = run_search(experiment, parse_search(args.search), args.num_samples, args.scheduler,
+                                 args.max_concurrent, stop_timesteps, args.output, resume=args.resume)  # fmt: skip
+            print(f"best: {summary.get('best_params')} return {summary.get('best_episode_return_mean')} "
+                  f"checkpoint {summary.get('checkpoint')} ({args.output / 'best_config.json'})")  # fmt: skip
+        elif args.command == "evaluate":
+            from app.evaluate import check_checkpoint, evaluate, format_report
+
+            check_checkpoint(args.checkpoint)
+            report = evaluate(args.checkpoint, args.episodes, args.deterministic, args.video, args.seed)
+            output = args.output or args.checkpoint.parent / "evaluation.json"
+            output.parent.mkdir(parents=True, exist_ok=True)
+            output.write_text(json.dumps(report, indent=2, default=str))
+            print(format_report(report))
+            print(f"report: {output}")
     except UsageError as err:
         print(f"drover: error: {err}", file=sys.stderr)
         return 2

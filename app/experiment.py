@@ -3,7 +3,8 @@
 Everything here runs before Ray starts, so bad input fails in a second with one line naming the
 field and its allowed values. ``--set`` overrides take ``key=value`` with a JSON (or bare string)
 value; ``key`` is a training setting (``lr``, ``clip_param``, ...) or is prefixed ``env.``
-(``env_config``), ``model.`` (RLModule ``model_config``) or ``env_runners.``.
+(``env_config``), ``model.`` (RLModule ``model_config``), ``env_runners.`` or ``learners.``
+(``learners.num_gpus_per_learner=1``).
 """
 
 from __future__ import annotations
@@ -16,9 +17,11 @@ import gymnasium as gym
 
 import envs
 from algorithms import VTracePPOConfig
+from app.placement import placement_settings
 from app.presets import get_preset
 
-SECTIONS = ("env", "model", "env_runners")
+SECTIONS = ("env", "model", "env_runners", "learners")
+EXPERIMENT_FILE = "drover_experiment.json"  # written into every checkpoint directory
 
 
 class UsageError(ValueError):
@@ -35,6 +38,7 @@ class Experiment:
     num_env_runners: int = 1
     num_envs_per_runner: int | None = None
     num_learners: int = 0
+    placement: str = "any"
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def resolved(self) -> dict[str, Any]:
@@ -46,26 +50,36 @@ class Experiment:
         preset["env_config"].update(self.overrides.get("env", {}))
         preset["model"].update(self.overrides.get("model", {}))
         preset["env_runners"].update(self.overrides.get("env_runners", {}))
+        preset.setdefault("learners", {}).update(self.overrides.get("learners", {}))
         preset["training"].update(self.overrides.get("training", {}))
         preset["env_runners"]["num_env_runners"] = self.num_env_runners
         if self.num_envs_per_runner is not None:
             preset["env_runners"]["num_envs_per_env_runner"] = self.num_envs_per_runner
-        return {"env": self.env, "preset": self.preset, "seed": self.seed, "num_learners": self.num_learners, **preset}
+        return {"env": self.env, "preset": self.preset, "seed": self.seed, "num_learners": self.num_learners,
+                "placement": self.placement, **preset}  # fmt: skip
 
     def build_config(self) -> VTracePPOConfig:
         """A validated config; UsageError (one line) for anything wrong."""
         spec = self.resolved()
+        try:
+            placement = placement_settings(self.placement, self.num_learners)
+        except ValueError as err:
+            raise UsageError(str(err)) from None
         check_env_config(self.env, spec["env_config"])
         config = VTracePPOConfig().environment(self.env, env_config=spec["env_config"])
         try:
-            config = config.env_runners(**spec["env_runners"])
+            config = config.env_runners(**spec["env_runners"], **placement["env_runners"])
         except TypeError as err:
             raise UsageError(f"--set env_runners.*: {_unexpected(err)}") from None
         try:
             config = config.training(**spec["training"])
         except TypeError as err:
             raise UsageError(f"--set: unknown training setting {_unexpected(err)}") from None
-        config = config.rl_module(model_config=spec["model"]).learners(num_learners=self.num_learners)
+        learners = {"num_learners": self.num_learners, **placement["learners"], **spec.get("learners", {})}
+        try:
+            config = config.rl_module(model_config=spec["model"]).learners(**learners)
+        except TypeError as err:
+            raise UsageError(f"--set learners.*: {_unexpected(err)}") from None
         if self.seed is not None:
             config = config.debugging(seed=self.seed)
         try:

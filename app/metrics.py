@@ -30,6 +30,8 @@ class IterationMetrics:
     env_steps: int
     env_steps_per_s: float
     trained_steps: int
+    learner_updates: int
+    learner_updates_per_s: float
     episode_return_mean: float
     best_episode_return_mean: float
     episode_len_mean: float
@@ -54,7 +56,7 @@ class MetricsTracker:
         self.last_return = math.nan
         self.best_return = -math.inf
         self.last_len = math.nan
-        self._last = (0.0, 0)
+        self._last = (0.0, 0, 0)
 
     def update(self, result: dict[str, Any], wall_s: float) -> IterationMetrics:
         steps = int(_get(result, "env_runners", "num_env_steps_sampled_lifetime", default=0.0) or 0)
@@ -63,16 +65,19 @@ class MetricsTracker:
             self.last_return = ret
             self.best_return = max(self.best_return, ret)
             self.last_len = _get(result, "env_runners", "episode_len_mean")
-        last_wall, last_steps = self._last
-        rate = (steps - last_steps) / max(wall_s - last_wall, 1e-9)
-        self._last = (wall_s, steps)
+        updates = int(_get(result, "learners", "__all_modules__", "num_learner_updates", default=0.0) or 0)
+        last_wall, last_steps, last_updates = self._last
+        elapsed = max(wall_s - last_wall, 1e-9)
+        self._last = (wall_s, steps, updates)
         learner = ("learners", MODULE)
         return IterationMetrics(
             iteration=int(result.get("training_iteration", 0)),
             wall_s=round(wall_s, 3),
             env_steps=steps,
-            env_steps_per_s=round(rate, 1),
+            env_steps_per_s=round((steps - last_steps) / elapsed, 1),
             trained_steps=int(_get(result, "learners", "__all_modules__", "num_env_steps_trained_lifetime", default=0)),
+            learner_updates=updates,
+            learner_updates_per_s=round((updates - last_updates) / elapsed, 2),
             episode_return_mean=self.last_return,
             best_episode_return_mean=self.best_return if self.best_return > -math.inf else math.nan,
             episode_len_mean=self.last_len,

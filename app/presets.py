@@ -61,7 +61,14 @@ PRESETS: dict[str, dict[str, Preset]] = {
         },
     },
     "Spider-v0": {
-        "default": _control_preset({"ctrl_cost_weight": 0.01}, lr=1e-4, gamma=0.998, stop_timesteps=5_000_000)
+        # 50 Hz control (4 physics steps per action, as MuJoCo locomotion benchmarks use 20–67 Hz),
+        # 15 s episodes; γ = 0.99 is a 2 s horizon at 50 Hz.
+        "default": _control_preset(
+            {"ctrl_cost_weight": 0.01, "frame_skip": 4, "max_episode_steps": 750},
+            lr=2e-4,
+            gamma=0.99,
+            stop_timesteps=5_000_000,
+        )
     },
     "Driving-v0": {"default": _control_preset({}, lr=3e-4, gamma=0.99, stop_timesteps=2_000_000)},
 }

@@ -17,7 +17,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from app.experiment import Experiment, UsageError
+from app.dashboard_metrics import DashboardMetrics
+from app.experiment import EXPERIMENT_FILE, Experiment, UsageError
 from app.metrics import IterationMetrics, MetricsTracker
 from app.plots import plot_learning_curve
 from app.progress import ProgressWriter
@@ -100,8 +101,10 @@ def train(
     output: Path,
     checkpoint_every: int = 10,
     resume: Path | None = None,
+    name: str | None = None,
 ) -> dict[str, Any]:
-    """Run one experiment; returns what it writes to ``result.json``."""
+    """Run one experiment; returns what it writes to ``result.json``. ``name`` tags the dashboard
+    metrics (default: the output directory's name)."""
     if stop.timesteps is None and stop.episode_return is None and stop.time_s is None:
         raise UsageError("no stop condition: set --stop-timesteps, --stop-return or --stop-time-s")
     if (
@@ -119,6 +122,7 @@ def train(
         algo.restore_from_path(str(resume.resolve()))
 
     tracker = MetricsTracker()
+    dashboard = DashboardMetrics(name or output.resolve().name, experiment.env)
     writer = ProgressWriter(output, total=1.0)
     ckpt_dir = output / "checkpoints"
     checkpoint = None
@@ -131,10 +135,11 @@ def train(
                 result = algo.train()
                 last = tracker.update(result, time.perf_counter() - start)
                 writer.write(last, stop.eta_s(last), completed=stop.fraction(last))
+                dashboard.record(last)
                 reason = stop.reached(last) or stop_signal.received
                 if checkpoint_every and last.iteration % checkpoint_every == 0 and reason is None:
-                    checkpoint = str(algo.save_to_path(str((ckpt_dir / f"iter_{last.iteration:06d}").resolve())))
-        checkpoint = str(algo.save_to_path(str((ckpt_dir / "final").resolve())))
+                    checkpoint = save_checkpoint(algo, experiment, ckpt_dir / f"iter_{last.iteration:06d}")
+        checkpoint = save_checkpoint(algo, experiment, ckpt_dir / "final")
         writer.message(f"stopped ({reason}); checkpoint {checkpoint}")
     finally:
         writer.close()
@@ -156,6 +161,14 @@ def train(
     (output / "result.json").write_text(json.dumps(summary, indent=2, default=str))
     plot_learning_curve(output / "progress.csv", output / "learning_curve.png", title=f"VTracePPO on {experiment.env}")
     return summary
+
+
+def save_checkpoint(algo, experiment: Experiment, path: Path) -> str:
+    """RLlib's checkpoint plus ``drover_experiment.json`` (env, preset, overrides: what ``drover
+    evaluate`` needs to rebuild the env and connectors without unpickling a config)."""
+    checkpoint = Path(algo.save_to_path(str(path.resolve())))
+    (checkpoint / EXPERIMENT_FILE).write_text(json.dumps(experiment.resolved(), indent=2, default=str))
+    return str(checkpoint)
 
 
 def _finite(x: float) -> float | None:

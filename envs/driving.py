@@ -312,6 +312,8 @@ class DrivingEnv(AbstractEnv):
             "crashed": bool(ego.crashed),
             "offroad": bool(self._off_road_by() > 0.0),
             "arrived": bool(arrived),
+            "speeding": bool(ego.speed > self.speed_limit),
+            "unsignalled_lane_change": bool(terms_raw["unsignalled_lane_change"] < 0),
             "distance": float(ego.position[0]) - self.start_x,
         }
         return self._observe(), reward, terminated, truncated, info

@@ -3,8 +3,8 @@
 Model (``assets/spider.xml``): an ellipsoid torso on a free joint and six legs at 30°, 90°, …, 330°,
 each with a hip-yaw, a hip-pitch and a knee hinge driven by a position servo (kp 60, kv 3, |τ| ≤ 30 N·m).
 The action ``a ∈ [-1, 1]^18`` maps linearly onto each joint's range, so ``a = 0`` is the standing pose.
-Simulation timestep 0.005 s, one physics step per control step (``dt = 0.005`` s); episodes are
-truncated after 3000 steps (15 s).
+Simulation timestep 0.005 s; ``frame_skip`` physics steps per control step (default 1, so ``dt =
+0.005`` s, 200 Hz control); episodes are truncated after ``max_episode_steps`` control steps (3000).
 
 Observation (float32, 293 features; bodies are the 19 non-world bodies in model order: torso, then
 leg0 coxa/femur/tibia, …, leg5 coxa/femur/tibia):
@@ -54,6 +54,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "healthy_z_range": (0.18, 1.0),
     "min_upright": 0.0,
     "reset_noise_scale": 0.1,
+    "frame_skip": 1,
     "max_episode_steps": 3000,
     "render_width": 480,
     "render_height": 360,
@@ -76,13 +77,19 @@ class SpiderEnv(gym.Env):
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"{ENV_NAME}: render_mode {render_mode!r}; allowed values: None, 'rgb_array'")
         check_range(ENV_NAME, "max_episode_steps", cfg["max_episode_steps"], 1, 10**7)
+        if not isinstance(cfg["frame_skip"], int) or isinstance(cfg["frame_skip"], bool):
+            raise ValueError(
+                f"{ENV_NAME}: env_config 'frame_skip' = {cfg['frame_skip']!r}; allowed values: an int in [1, 100]"
+            )
+        check_range(ENV_NAME, "frame_skip", cfg["frame_skip"], 1, 100)
         check_range(ENV_NAME, "reset_noise_scale", cfg["reset_noise_scale"], 0.0, 1.0)
         self.cfg = cfg
         self.render_mode = render_mode
 
         self.model = mujoco.MjModel.from_xml_path(_model_path())
         self.data = mujoco.MjData(self.model)
-        self.dt = float(self.model.opt.timestep)
+        self.frame_skip = int(cfg["frame_skip"])
+        self.dt = float(self.model.opt.timestep) * self.frame_skip
         self._torso = self.model.body("torso").id
         low, high = self.model.actuator_ctrlrange.T
         self._ctrl_mid = (low + high) / 2
@@ -112,7 +119,7 @@ class SpiderEnv(gym.Env):
         a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
         x_before = float(self.data.qpos[0])
         self.data.ctrl[:] = self._ctrl_mid + a * self._ctrl_half
-        mujoco.mj_step(self.model, self.data)
+        mujoco.mj_step(self.model, self.data, nstep=self.frame_skip)
         mujoco.mj_rnePostConstraint(self.model, self.data)  # fills cfrc_ext
         self._steps += 1
 

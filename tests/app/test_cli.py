@@ -37,6 +37,16 @@ ROOT = Path(__file__).resolve().parents[2]
             ["train", "--env", "Spider-v0", "--resume", "/nonexistent"],
             "--resume '/nonexistent': not an RLlib checkpoint",
         ),
+        (["train", "--env", "Spider-v0", "--placement", "gpu"], "argument --placement: invalid choice: 'gpu'"),
+        (["train", "--env", "Spider-v0", "--set", "learners.num_gpu=1"], "--set learners.*: 'num_gpu'"),
+        (["tune", "--env", "CartPole-v1", "--scheduler", "hyperband"], "argument --scheduler: invalid choice"),
+        (["tune", "--env", "CartPole-v1", "--search", "lr=normal:0:1"], "DIST one of loguniform"),
+        (["tune", "--env", "CartPole-v1", "--search", "lr=uniform:0.1:2"], "--search lr: 2.0 fails"),
+        (["tune", "--env", "CartPole-v1", "--scheduler", "pbt"], "pbt needs at least one --search"),
+        (["tune", "--env", "CartPole-v1", "--output", "/nonexistent", "--resume"], "--resume: no Tune experiment"),
+        (["evaluate", "--checkpoint", "/nonexistent"], "--checkpoint '/nonexistent': not an RLlib checkpoint"),
+        (["evaluate", "--checkpoint", "/tmp", "--video", "a.avi"], "--video 'a.avi': allowed suffixes: .mp4, .gif"),
+        (["evaluate", "--checkpoint", "/tmp", "--episodes", "0"], "--episodes '0'"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2_before_ray(argv, message, capsys, monkeypatch):
@@ -63,10 +73,11 @@ def test_parse_overrides_sections():
         parse_overrides(["foo.bar=1"])
 
 
-def test_help_has_examples(capsys):
+@pytest.mark.parametrize("command", ["train", "tune", "evaluate"])
+def test_help_has_examples(command, capsys):
     with pytest.raises(SystemExit):
-        main(["train", "--help"])
-    assert "examples:" in capsys.readouterr().out
+        main([command, "--help"])
+    assert f"examples:\n  drover {command}" in capsys.readouterr().out
 
 
 def _drover(args: list[str], **kwargs) -> subprocess.Popen:

@@ -1,0 +1,76 @@
+"""drover evaluate: per-env figures from info dicts, and real checkpoints of Spider-v0 and Driving-v0
+evaluated with a video."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import imageio.v2 as imageio
+import pytest
+
+from app.cli import main
+from app.evaluate import EpisodeStats, aggregate, evaluate
+from app.experiment import Experiment
+from app.train import save_checkpoint
+
+TINY = {"actor_hiddens": [16], "critic_hiddens": [16]}
+
+
+def test_spider_figures_from_infos():
+    stats = EpisodeStats("Spider-v0", dt=0.02)
+    stats.x0 = 1.0
+    for x in (1.02, 1.04, 1.06, 1.08):  # 0.08 m in 4 steps of 0.02 s: 1 m/s
+        stats.step(1.0, {"x_position": x})
+    ep = stats.summary(terminated=True)
+    assert ep["forward_speed"] == pytest.approx(1.0) and ep["fell"] and ep["return"] == 4.0
+    report = aggregate("Spider-v0", [ep, {**ep, "forward_speed": 0.5, "fell": False}])
+    assert report["forward_speed_mean"] == pytest.approx(0.75) and report["falls"] == 1
+
+
+def test_driving_figures_from_infos():
+    stats = EpisodeStats("Driving-v0", dt=0.1)
+    infos = [
+        {"speed": 20.0, "speeding": False, "distance": 2.0},
+        {"speed": 30.0, "speeding": True, "distance": 5.0},  # starts speeding: 1 violation
+        {"speed": 30.0, "speeding": True, "distance": 8.0},  # still speeding: not a new one
+        {"speed": 20.0, "unsignalled_lane_change": True, "crashed": True, "distance": 10.0},
+    ]
+    for info in infos:
+        stats.step(0.5, info)
+    ep = stats.summary(terminated=True)
+    assert ep["violations"] == 2 and ep["crashed"] and ep["mean_speed"] == pytest.approx(25.0)
+    report = aggregate("Driving-v0", [ep, {**ep, "crashed": False, "violations": 0, "distance_m": 990.0}])
+    assert report["collision_rate"] == 0.5
+    assert report["violations_per_km"] == pytest.approx(2 / 1.0)
+
+
+def _checkpoint(tmp_path, env: str, env_config: dict) -> str:
+    experiment = Experiment(env=env, seed=0, overrides={"env": env_config, "model": TINY})
+    algo = experiment.build_config().build_algo()
+    try:
+        algo.train()
+        return save_checkpoint(algo, experiment, tmp_path / "checkpoints" / "final")
+    finally:
+        algo.stop()
+
+
+@pytest.mark.parametrize(
+    "env,env_config,video,keys",
+    [
+        ("Spider-v0", {"max_episode_steps": 40}, "spider.mp4", ("forward_speed_mean", "falls")),
+        ("Driving-v0", {"duration_s": 2.0}, "drive.gif", ("collision_rate", "mean_speed", "violations_per_km")),
+    ],
+)
+def test_evaluate_a_checkpoint_with_video(ray_local, tmp_path, env, env_config, video, keys):
+    checkpoint = _checkpoint(tmp_path, env, env_config)
+    report = evaluate(tmp_path / "checkpoints" / "final", episodes=2, deterministic=True, video=tmp_path / video)
+    assert report["episodes"] == 2 and report["env"] == env and report["checkpoint"] == checkpoint
+    for key in keys:
+        assert key in report and not (isinstance(report[key], float) and math.isnan(report[key])), key
+    frames = imageio.mimread(tmp_path / video, memtest=False)
+    assert len(frames) >= 5 and frames[0].ndim == 3 and frames[0].std() > 0  # a real picture, not blank
+
+    # The CLI: same checkpoint, report written as JSON.
+    assert main(["evaluate", "--checkpoint", checkpoint, "--episodes", "1", "--output", str(tmp_path / "e.json")]) == 0
+    assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 1

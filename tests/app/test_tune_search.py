@@ -1,0 +1,96 @@
+"""drover tune: search-term parsing, validation before Ray, a real ASHA search, and resuming an
+interrupted search with Tune's restore."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from app.evaluate import evaluate
+from app.experiment import Experiment, UsageError
+from app.tune_search import SearchTerm, parse_search, validate_search
+
+ROOT = Path(__file__).resolve().parents[2]
+TINY = ["--set", "model.actor_hiddens=[16]", "model.critic_hiddens=[16]"]
+
+
+def test_parse_search_terms():
+    terms = parse_search(["lr=loguniform:1e-4:1e-3", "entropy_coeff=choice:0,0.01", "env.frame_skip=randint:1:5"])
+    assert terms[0] == SearchTerm("training", "lr", "loguniform", [1e-4, 1e-3])
+    assert terms[1].args == [0, 0.01] and terms[1].candidates() == [0, 0.01]
+    assert terms[2].section == "env" and terms[2].candidates() == [1, 4]
+
+
+@pytest.mark.parametrize(
+    "items,message",
+    [
+        (["lr"], "expected key=DIST:ARGS"),
+        (["lr=normal:0:1"], "DIST one of loguniform, uniform, randint, choice"),
+        (["lr=loguniform:0:1e-3"], "LOW > 0"),
+        (["lr=uniform:1e-3:1e-4"], "LOW < HIGH"),
+        (["foo.lr=uniform:0:1"], "prefix 'foo'"),
+        (["lr=uniform:0.1:0.2", "lr=uniform:0.1:0.3"], "appears twice"),
+    ],
+)
+def test_bad_search_terms(items, message):
+    with pytest.raises(UsageError, match=message):
+        parse_search(items)
+
+
+def test_search_values_are_validated_at_their_bounds():
+    experiment = Experiment(env="CartPole-v1")
+    with pytest.raises(UsageError, match=r"--search clip_param: 20.0 fails: clip_param = 20.0"):
+        validate_search(experiment, parse_search(["clip_param=uniform:0.1:20"]))
+    with pytest.raises(UsageError, match="--search env.frame_skip"):
+        validate_search(Experiment(env="Spider-v0"), parse_search(["env.frame_skip=choice:1,0"]))
+
+
+def _tune(args: list[str]) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    env.pop("RAY_ADDRESS", None)
+    return subprocess.Popen([sys.executable, "-m", "app", "tune", *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.STDOUT, text=True, start_new_session=True)  # fmt: skip
+
+
+def _finish(proc: subprocess.Popen, timeout: float) -> str:
+    try:
+        return proc.communicate(timeout=timeout)[0]
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+def test_search_is_interrupted_then_resumed_and_reports_the_best(tmp_path):
+    out = tmp_path / "tune"
+    args = ["--env", "CartPole-v1", "--num-samples", "3", "--search", "lr=loguniform:1e-4:1e-3",
+            "--stop-timesteps", "3000", "--output", str(out), *TINY]  # fmt: skip
+    proc = _tune(args)
+    # Interrupt once the first trial has finished (Tune writes its result rows as it goes).
+    deadline = time.time() + 300
+    while time.time() < deadline and proc.poll() is None:
+        done = [p for p in out.glob("search/*/result.json") if '"done": true' in p.read_text()]
+        if done:
+            break
+        time.sleep(1)
+    os.killpg(proc.pid, signal.SIGINT)
+    first = _finish(proc, 180)
+    assert not (out / "best_config.json").exists() or len(json.loads((out / "best_config.json").read_text())[
+        "trials"]) < 3, first[-2000:]  # fmt: skip
+
+    resumed = _finish(_tune(args + ["--resume"]), 400)
+    summary = json.loads((out / "best_config.json").read_text())
+    assert len(summary["trials"]) == 3 and all(t["error"] is None for t in summary["trials"]), resumed[-3000:]
+    assert all(t["env_steps"] > 0 for t in summary["trials"])  # ASHA may stop weak trials before 3000
+    best = max(t["best_episode_return_mean"] or -1 for t in summary["trials"])
+    assert summary["best_episode_return_mean"] == best and 1e-4 <= summary["best_params"]["lr"] <= 1e-3
+    assert "best_return" in resumed  # the results table
+    report = evaluate(Path(summary["checkpoint"]), episodes=1)  # the best checkpoint can be evaluated
+    assert report["env"] == "CartPole-v1" and report["episode_return_mean"] > 0
