@@ -1,12 +1,22 @@
-"""``VTracePPO``: RLlib's IMPALA data flow (asynchronous env runners → learner queue → V-trace PPO
-learner → weight broadcast) and a restore that puts the checkpointed connector state (observation
-filter) and weights into every remote env runner and the env-runner state server. The driver does not
-spin: ``VTracePPOConfig`` requires ``timeout_s_sampler_manager > 0``, so ``ray.wait`` on in-flight
-samples blocks when none is ready.
+"""``VTracePPO``: RLlib's IMPALA data flow (asynchronous env runners → sample queue → learner queue →
+V-trace PPO learner → weight broadcast) and a restore that puts the checkpointed connector state
+(observation filter) and weights into every remote env runner and the env-runner state server. The
+driver does not spin: ``VTracePPOConfig`` requires ``timeout_s_sampler_manager > 0``, so ``ray.wait``
+on in-flight samples blocks when none is ready.
+
+Sample queue back-ends (``sample_queue``):
+
+- ``"ray"``: each runner's ``sample()`` result stays in Ray's object store; the refs go to the
+  learner's bounded drop-oldest in-queue (``algorithms.sample_queue``).
+- ``redis://...``: runners (``RedisEnvRunner``) push their samples onto a bounded Redis list, where
+  external actors (``app/external_actor.py``) push theirs too; the algorithm pops whatever is there
+  each training step, decodes it (``algorithms.trajectory_codec``) and hands it to the same learner
+  path. The newest weights and connector states are published to Redis for the external actors.
 """
 
 from __future__ import annotations
 
+import time
 from typing import Any
 
 import ray
@@ -16,10 +26,13 @@ from ray.rllib.core import (
     COMPONENT_LEARNER,
     COMPONENT_MODULE_TO_ENV_CONNECTOR,
     COMPONENT_RL_MODULE,
+    DEFAULT_MODULE_ID,
 )
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 
 from algorithms.config import VTracePPOConfig
+from algorithms.redis_env_runner import queue_from_config, runner_spec
+from algorithms.trajectory_codec import encode_weights
 
 
 class VTracePPO(IMPALA):
@@ -28,6 +41,71 @@ class VTracePPO(IMPALA):
     @classmethod
     def get_default_config(cls) -> VTracePPOConfig:
         return VTracePPOConfig()
+
+    def setup(self, config) -> None:
+        super().setup(config)
+        self._redis = queue_from_config(self.config) if self.config.sample_queue != "ray" else None
+        self._published = (-1, 0.0)  # (weights version, time) of the last publication to Redis
+
+    # --- Redis sample queue -----------------------------------------------------------------------
+    def _sample_and_get_connector_states(self):
+        refs, states, runner_metrics, indices = super()._sample_and_get_connector_states()
+        if self._redis is None:
+            return refs, states, runner_metrics, indices
+        # Runners returned empty lists (their samples went to Redis); train on what Redis holds.
+        message_steps = self.config.num_envs_per_env_runner * self.config.get_rollout_fragment_length()
+        max_messages = 2 * max(1, self.config.total_train_batch_size // message_steps)
+        rejected_before = sum(self._redis.rejected.values())
+        messages = self._redis.pop_episodes(max_messages)
+        refs = [ray.put(episodes) for _, episodes in messages]
+        steps = sum(len(e) for _, episodes in messages for e in episodes)
+        external = sum(len(e) for header, episodes in messages if not str(header["source"]).startswith("env_runner")
+                       for e in episodes)  # fmt: skip
+        log = self.metrics.log_value
+        log(("sample_queue", "num_env_steps_received"), steps, reduce="lifetime_sum")
+        log(("sample_queue", "num_env_steps_received_external"), external, reduce="lifetime_sum")
+        log(("sample_queue", "num_messages_rejected"), sum(self._redis.rejected.values()) - rejected_before,
+            reduce="lifetime_sum")  # fmt: skip
+        log(("sample_queue", "depth"), self._redis.depth(), window=1)
+        log(("sample_queue", "num_env_steps_dropped"), self._redis.dropped_steps(), window=1)
+        return refs, states, runner_metrics, indices
+
+    def training_step(self) -> None:
+        super().training_step()
+        if self._redis is not None:
+            self._publish_weights()
+
+    def _publish_weights(self) -> None:
+        """Put the newest weights and connector states under the versioned Redis key (rate-limited)."""
+        version, when = self._published
+        if time.monotonic() - when < self.config.weights_publish_interval_s:
+            return
+        state = self.learner_group.get_state(
+            components=COMPONENT_LEARNER + "/" + COMPONENT_RL_MODULE, inference_only=True
+        )[COMPONENT_LEARNER]
+        new_version = int(state.get(WEIGHTS_SEQ_NO, 0))
+        if new_version <= version:
+            return
+        connectors = self._connector_states()
+        weights = state[COMPONENT_RL_MODULE][DEFAULT_MODULE_ID]
+        self._redis.publish_weights(new_version, encode_weights(new_version, weights, connectors,
+                                                                runner_spec(self.config)))  # fmt: skip
+        self._published = (new_version, time.monotonic())
+
+    def _connector_states(self) -> dict[str, Any]:
+        """The merged env-to-module / module-to-env connector states (e.g. observation-filter statistics)."""
+        if self.env_runner is not None:
+            return self.env_runner.get_state(components=[COMPONENT_ENV_TO_MODULE_CONNECTOR,
+                                                          COMPONENT_MODULE_TO_ENV_CONNECTOR])  # fmt: skip
+        return {
+            COMPONENT_ENV_TO_MODULE_CONNECTOR: self.env_to_module_connector.get_state(),
+            COMPONENT_MODULE_TO_ENV_CONNECTOR: self.module_to_env_connector.get_state(),
+        }
+
+    def cleanup(self) -> None:
+        if getattr(self, "_redis", None) is not None:
+            self._redis.close()
+        super().cleanup()
 
     def restore_from_path(self, path, *args, **kwargs) -> None:
         super().restore_from_path(path, *args, **kwargs)
@@ -48,14 +126,7 @@ class VTracePPO(IMPALA):
         group = self.env_runner_group
         if group is None or group.num_remote_env_runners() == 0:
             return
-        components = [COMPONENT_ENV_TO_MODULE_CONNECTOR, COMPONENT_MODULE_TO_ENV_CONNECTOR]
-        if self.env_runner is not None:
-            state = self.env_runner.get_state(components=components)
-        else:
-            state = {
-                COMPONENT_ENV_TO_MODULE_CONNECTOR: self.env_to_module_connector.get_state(),
-                COMPONENT_MODULE_TO_ENV_CONNECTOR: self.module_to_env_connector.get_state(),
-            }
+        state = self._connector_states()
         learner_state = self.learner_group.get_state(
             components=COMPONENT_LEARNER + "/" + COMPONENT_RL_MODULE, inference_only=True
         )[COMPONENT_LEARNER]

@@ -26,6 +26,12 @@ setting                         default    meaning
 ``learner_queue_size``          4          bounded learner in-queue (drop-oldest, counted)
 ``timeout_s_sampler_manager``   0.02       driver blocks up to this long when no sample is ready
 ``normalize_observations``      False      running mean/std observation filter (checkpointed)
+``sample_queue``                "ray"      "ray": episodes travel as Ray object refs; or
+                                           ``redis://:PASSWORD@HOST:PORT/DB``: through Redis
+``redis_queue_max_len``         64         Redis list bound in messages (one per ``sample()`` call)
+``redis_max_payload_mb``        64         larger messages are rejected (and counted)
+``redis_key_prefix``            "drover"   Redis key namespace of this experiment
+``weights_publish_interval_s``  0.5        at most one weights publication to Redis per interval
 ==============================  =========  ==========================================================
 
 Settings IMPALA/RLlib accept that this algorithm does not use (the old API stack's optimiser and
@@ -58,6 +64,11 @@ _NEW_SETTINGS: dict[str, Any] = {
     "value_norm_beta": 0.01,
     "max_policy_lag": None,
     "normalize_observations": False,
+    "sample_queue": "ray",
+    "redis_queue_max_len": 64,
+    "redis_max_payload_mb": 64.0,
+    "redis_key_prefix": "drover",
+    "weights_publish_interval_s": 0.5,
 }
 
 # Inherited settings this algorithm does not use: their defaults are the only accepted values.
@@ -117,6 +128,11 @@ class VTracePPOConfig(IMPALAConfig):
         value_norm_beta: float = NotProvided,
         max_policy_lag: int | None = NotProvided,
         normalize_observations: bool = NotProvided,
+        sample_queue: str = NotProvided,
+        redis_queue_max_len: int = NotProvided,
+        redis_max_payload_mb: float = NotProvided,
+        redis_key_prefix: str = NotProvided,
+        weights_publish_interval_s: float = NotProvided,
         lambda_: float = NotProvided,
         **kwargs: Any,
     ) -> VTracePPOConfig:
@@ -125,6 +141,13 @@ class VTracePPOConfig(IMPALAConfig):
         for name in (*_NEW_SETTINGS, "lambda_"):
             if given[name] is not NotProvided:
                 setattr(self, name, given[name])
+        if sample_queue is not NotProvided:
+            from algorithms.redis_env_runner import RedisEnvRunner
+
+            if sample_queue != "ray":
+                self.env_runner_cls = RedisEnvRunner
+            elif self.env_runner_cls is RedisEnvRunner:
+                self.env_runner_cls = None
         return self
 
     def validate(self) -> None:
@@ -172,9 +195,31 @@ class VTracePPOConfig(IMPALAConfig):
         for name, default in _UNUSED_INHERITED.items():
             if getattr(self, name) != default:
                 self._value_error(f"{name} = {getattr(self, name)!r} is not used by VTracePPO; leave it at {default!r}")
+        self._validate_sample_queue()
         if self.is_multi_agent:
             self._value_error("multi-agent setups are not supported by VTracePPO; allowed: a single module")
         validate_model_config(dict(self.model_config or {}))
+
+    def _validate_sample_queue(self) -> None:
+        from algorithms.redis_env_runner import RedisEnvRunner
+        from algorithms.redis_queue import check_redis_url
+
+        if not isinstance(self.sample_queue, str):
+            self._value_error(f"sample_queue = {self.sample_queue!r}; allowed values: 'ray' or redis://:PASSWORD@HOST:PORT/DB")
+        if self.sample_queue != "ray":
+            try:
+                check_redis_url(self.sample_queue)
+            except ValueError as err:
+                self._value_error(str(err))
+            if not (isinstance(self.env_runner_cls, type) and issubclass(self.env_runner_cls, RedisEnvRunner)):
+                self._value_error("sample_queue is a Redis URL: env_runner_cls must be a RedisEnvRunner (set it with "
+                                  ".training(sample_queue=...))")  # fmt: skip
+        if not (isinstance(self.redis_queue_max_len, int) and self.redis_queue_max_len >= 1):
+            self._value_error(f"redis_queue_max_len = {self.redis_queue_max_len!r}; allowed values: an int >= 1")
+        self._check_range("redis_max_payload_mb", self.redis_max_payload_mb, 0.001, 512.0)
+        self._check_range("weights_publish_interval_s", self.weights_publish_interval_s, 0.0, 3600.0)
+        if not (isinstance(self.redis_key_prefix, str) and self.redis_key_prefix):
+            self._value_error(f"redis_key_prefix = {self.redis_key_prefix!r}; allowed values: a non-empty string")
 
     def _check_range(self, name: str, value: Any, low: float, high: float) -> None:
         if not isinstance(value, (int, float)) or isinstance(value, bool) or not (low <= value <= high):

@@ -65,6 +65,8 @@ def _add_experiment_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--placement", choices=PLACEMENTS, default="any",
                    help="any: wherever CPUs are free; resources: runners/learners need drover_env_runner/"
                    "drover_learner node resources (see cluster.yaml)")  # fmt: skip
+    p.add_argument("--sample-queue", default="ray", metavar="ray|redis://:PASSWORD@HOST:PORT/DB",
+                   help="where samples travel: Ray's object store (default) or a Redis list")  # fmt: skip
     p.add_argument("--seed", type=int)
     p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                    help="overrides: training settings (lr=1e-4), env.KEY, model.KEY, env_runners.KEY, "
@@ -80,6 +82,7 @@ def _experiment(args: argparse.Namespace) -> Experiment:
         num_envs_per_runner=args.num_envs_per_runner,
         num_learners=args.num_learners,
         placement=args.placement,
+        sample_queue=args.sample_queue,
         overrides=parse_overrides(args.set),
     )
 

@@ -17,6 +17,7 @@ import gymnasium as gym
 
 import envs
 from algorithms import VTracePPOConfig
+from algorithms.redis_queue import redact
 from app.placement import placement_settings
 from app.presets import get_preset
 
@@ -39,6 +40,7 @@ class Experiment:
     num_envs_per_runner: int | None = None
     num_learners: int = 0
     placement: str = "any"
+    sample_queue: str = "ray"
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def resolved(self) -> dict[str, Any]:
@@ -56,7 +58,7 @@ class Experiment:
         if self.num_envs_per_runner is not None:
             preset["env_runners"]["num_envs_per_env_runner"] = self.num_envs_per_runner
         return {"env": self.env, "preset": self.preset, "seed": self.seed, "num_learners": self.num_learners,
-                "placement": self.placement, **preset}  # fmt: skip
+                "placement": self.placement, "sample_queue": redact(self.sample_queue), **preset}  # fmt: skip
 
     def build_config(self) -> VTracePPOConfig:
         """A validated config; UsageError (one line) for anything wrong."""
@@ -72,7 +74,7 @@ class Experiment:
         except TypeError as err:
             raise UsageError(f"--set env_runners.*: {_unexpected(err)}") from None
         try:
-            config = config.training(**spec["training"])
+            config = config.training(**spec["training"], sample_queue=self.sample_queue)
         except TypeError as err:
             raise UsageError(f"--set: unknown training setting {_unexpected(err)}") from None
         learners = {"num_learners": self.num_learners, **placement["learners"], **spec.get("learners", {})}

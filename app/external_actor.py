@@ -1,0 +1,135 @@
+"""An actor outside the Ray cluster (a stand-in for a robot or a car collecting real-world data).
+
+It is a plain Python process: it pulls the newest weights and connector states from the Redis sample
+queue, rebuilds the env, connectors and RLModule the learner uses (from the weights message's
+``experiment`` section), samples with RLlib's ``SingleAgentEnvRunner`` (no Ray cluster is joined) and
+pushes each ``sample()`` call's episode chunks back onto the queue, where the learner trains on them
+alongside the Ray env runners' samples. Weights are re-pulled before each ``sample()`` when a newer
+version is published. Nothing it receives is unpickled (``algorithms.trajectory_codec``).
+
+    drover train --env Spider-v0 --sample-queue redis://:$REDIS_PASSWORD@127.0.0.1:6379/0
+    python -m app.external_actor --sample-queue redis://:$REDIS_PASSWORD@127.0.0.1:6379/0
+
+Ctrl-C / SIGTERM stops it after the current ``sample()`` call.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import signal
+import socket
+import sys
+import time
+from typing import Any
+
+from app.cli import _number, _Parser
+
+
+def _runner_state(message: dict[str, Any]) -> dict[str, Any]:
+    from ray.rllib.core import (
+        COMPONENT_ENV_TO_MODULE_CONNECTOR,
+        COMPONENT_MODULE_TO_ENV_CONNECTOR,
+        COMPONENT_RL_MODULE,
+        DEFAULT_MODULE_ID,
+    )
+    from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
+
+    connectors = message["connectors"]
+    return {
+        COMPONENT_RL_MODULE: {DEFAULT_MODULE_ID: message["module"]},
+        COMPONENT_ENV_TO_MODULE_CONNECTOR: connectors.get(COMPONENT_ENV_TO_MODULE_CONNECTOR, {}),
+        COMPONENT_MODULE_TO_ENV_CONNECTOR: connectors.get(COMPONENT_MODULE_TO_ENV_CONNECTOR, {}),
+        WEIGHTS_SEQ_NO: int(message["weights_version"]),
+    }
+
+
+def run(
+    url: str,
+    prefix: str = "drover",
+    max_steps: int | None = None,
+    num_envs: int | None = None,
+    wait_s: float = 300.0,
+    report_every_s: float = 5.0,
+) -> dict[str, Any]:
+    """Sample until ``max_steps`` env steps (or a signal); returns a summary."""
+    from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
+
+    import envs  # noqa: F401  (registers Spider-v0 / Driving-v0)
+    from algorithms.redis_env_runner import config_from_runner_spec
+    from algorithms.redis_queue import RedisSampleQueue
+    from algorithms.trajectory_codec import encode_episodes
+
+    queue = RedisSampleQueue(url, prefix=prefix)
+    stop = {"signal": None}
+
+    def handle(signum, frame):
+        stop["signal"] = signal.Signals(signum).name
+
+    previous = {s: signal.signal(s, handle) for s in (signal.SIGINT, signal.SIGTERM)}
+    deadline = time.monotonic() + wait_s
+    message = queue.fetch_weights()
+    while message is None and stop["signal"] is None:
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"no weights published under {prefix}:weights on {queue.url} within {wait_s:.0f} s")
+        time.sleep(1.0)
+        message = queue.fetch_weights()
+    if message is None:
+        return {"env_steps": 0, "stopped": stop["signal"]}
+
+    spec = message["experiment"]
+    runner = SingleAgentEnvRunner(config=config_from_runner_spec(spec, num_envs))
+    runner.set_state(_runner_state(message))
+    version = int(message["weights_version"])
+    source = f"external:{socket.gethostname()}:{os.getpid()}"
+    steps = dropped = 0
+    start = last_report = time.monotonic()
+    print(f"external actor: {spec['env']}, weights v{version}, pushing to {queue.url}", flush=True)
+    try:
+        while stop["signal"] is None and (max_steps is None or steps < max_steps):
+            newer = queue.fetch_weights(newer_than=version)
+            if newer is not None:
+                runner.set_state(_runner_state(newer))
+                version = int(newer["weights_version"])
+            episodes = runner.sample()
+            n = sum(len(e) for e in episodes)
+            dropped += queue.push(encode_episodes(episodes, version, source), n)
+            steps += n
+            now = time.monotonic()
+            if now - last_report >= report_every_s:
+                ret = runner.get_metrics().get("episode_return_mean", float("nan"))
+                print(f"external actor: {steps:,} steps | {steps / (now - start):,.0f} steps/s | weights v{version} "
+                      f"| return {ret:.1f} | dropped {dropped:,}", flush=True)  # fmt: skip
+                last_report = now
+    finally:
+        runner.stop()
+        queue.close()
+        for s, h in previous.items():
+            signal.signal(s, h)
+    return {"env_steps": steps, "weights_version": version, "dropped_steps": dropped, "stopped": stop["signal"]}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = _Parser(prog="python -m app.external_actor", description=__doc__,
+                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    parser.add_argument("--sample-queue", required=True, metavar="redis://:PASSWORD@HOST:PORT/DB")
+    parser.add_argument("--prefix", default="drover", help="Redis key prefix (the learner's redis_key_prefix)")
+    parser.add_argument("--max-steps", type=_number("--max-steps", int, 1), help="stop after this many env steps")
+    parser.add_argument("--num-envs", type=_number("--num-envs", int, 1), help="envs stepped in this process")
+    parser.add_argument("--wait-s", type=_number("--wait-s", float, 0.0), default=300.0,
+                        help="how long to wait for the first weights")  # fmt: skip
+    args = parser.parse_args(argv)
+    from algorithms.redis_queue import check_redis_url
+
+    try:
+        check_redis_url(args.sample_queue)
+    except ValueError as err:
+        print(f"external_actor: error: --sample-queue: {err}", file=sys.stderr)
+        return 2
+    summary = run(args.sample_queue, args.prefix, args.max_steps, args.num_envs, args.wait_s)
+    print(f"external actor: done, {summary['env_steps']:,} env steps pushed", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

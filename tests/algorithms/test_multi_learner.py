@@ -1,0 +1,48 @@
+"""Two CPU learners (torch DDP over gloo) consume different data, keep identical weights, and learn."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from app.experiment import Experiment
+
+pytestmark = pytest.mark.slow
+
+# Measured on the 2-core machine (seed 0, CartPole preset, 2 learners × 512-step batches): mean return
+# 303.6 after 230k env steps, 474 after 236k; the 1-learner test's threshold with a larger budget.
+THRESHOLD, BUDGET = 450.0, 400_000
+
+
+def _weights(algo) -> list[dict[str, np.ndarray]]:
+    results = algo.learner_group.foreach_learner(
+        lambda learner: {
+            k: v.detach().cpu().numpy().copy() for k, v in learner.module["default_policy"].state_dict().items()
+        }
+    )
+    return [r.get() for r in results]
+
+
+def test_two_learners_stay_identical_and_learn_cartpole(ray_local):
+    algo = Experiment(env="CartPole-v1", seed=0, num_learners=2).build_config().build_algo()
+    best, steps, checks = -math.inf, 0, 0
+    try:
+        while steps < BUDGET and best < THRESHOLD:
+            result = algo.train()
+            steps = result["env_runners"].get("num_env_steps_sampled_lifetime", 0) or 0
+            best = max(best, result["env_runners"].get("episode_return_mean", -math.inf) or -math.inf)
+            if result["training_iteration"] % 15 == 0:
+                a, b = _weights(algo)
+                assert a.keys() == b.keys()
+                differ = [k for k in a if not np.array_equal(a[k], b[k])]
+                assert not differ, f"learners diverged at iteration {result['training_iteration']}: {differ}"
+                checks += 1
+        updates = result["learners"]["__all_modules__"]["num_learner_updates"]
+        a, b = _weights(algo)
+        assert all(np.array_equal(a[k], b[k]) for k in a)
+    finally:
+        algo.stop()
+    assert checks >= 2 and updates >= 20
+    assert best >= THRESHOLD, f"best mean return {best:.1f} after {steps} steps"

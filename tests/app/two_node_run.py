@@ -1,0 +1,46 @@
+"""Run by tests/app/test_placement.py in its own process: a 2-node Ray cluster on loopback
+(``ray.cluster_utils.Cluster``), VTracePPO with ``--placement resources``, a JSON report on stdout."""
+
+from __future__ import annotations
+
+import json
+
+import ray
+from ray.cluster_utils import Cluster
+
+from app.experiment import Experiment
+from app.placement import RUNNER_RESOURCE
+
+
+def main() -> None:
+    cluster = Cluster(initialize_head=True, head_node_args={"num_cpus": 2, "include_dashboard": False})
+    worker = cluster.add_node(num_cpus=2, resources={RUNNER_RESOURCE: 2})
+    try:
+        ray.init(address=cluster.address, log_to_driver=False)
+        cluster.wait_for_nodes()
+        experiment = Experiment(env="CartPole-v1", seed=0, num_env_runners=2, placement="resources",
+                                overrides={"model": {"actor_hiddens": [16], "critic_hiddens": [16]}})  # fmt: skip
+        algo = experiment.build_config().build_algo()
+        try:
+            results = [algo.train() for _ in range(8)]
+            runner_nodes = algo.env_runner_group.foreach_env_runner(
+                lambda runner: ray.get_runtime_context().get_node_id(), local_env_runner=False
+            )
+        finally:
+            algo.stop()
+        report = {
+            "head_node": cluster.head_node.node_id,
+            "worker_node": worker.node_id,
+            "driver_node": ray.get_runtime_context().get_node_id(),
+            "runner_nodes": runner_nodes,
+            "env_steps": [r["env_runners"].get("num_env_steps_sampled_lifetime", 0) for r in results],
+            "learner_updates": results[-1]["learners"]["__all_modules__"]["num_learner_updates"],
+        }
+        print("REPORT " + json.dumps(report), flush=True)
+    finally:
+        ray.shutdown()
+        cluster.shutdown()
+
+
+if __name__ == "__main__":
+    main()
