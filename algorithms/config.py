@@ -45,10 +45,11 @@ from typing import Any
 import gymnasium as gym
 from ray.rllib.algorithms.algorithm_config import NotProvided
 from ray.rllib.algorithms.impala.impala import IMPALAConfig
-from ray.rllib.connectors.env_to_module import FlattenObservations, MeanStdFilter
+from ray.rllib.connectors.env_to_module import FlattenObservations
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from algorithms.actor_critic_module import ActorCriticModule, validate_model_config
+from algorithms.observation_filter import BatchMeanStdFilter
 
 MAX_NUM_EPOCHS = 32
 
@@ -205,7 +206,9 @@ class VTracePPOConfig(IMPALAConfig):
         from algorithms.redis_queue import check_redis_url
 
         if not isinstance(self.sample_queue, str):
-            self._value_error(f"sample_queue = {self.sample_queue!r}; allowed values: 'ray' or redis://:PASSWORD@HOST:PORT/DB")
+            self._value_error(
+                f"sample_queue = {self.sample_queue!r}; allowed values: 'ray' or redis://:PASSWORD@HOST:PORT/DB"
+            )
         if self.sample_queue != "ray":
             try:
                 check_redis_url(self.sample_queue)
@@ -230,7 +233,7 @@ class VTracePPOConfig(IMPALAConfig):
         ``normalize_observations``, a ``MeanStdFilter`` (its statistics are part of the checkpoint)."""
         pipeline = super().build_env_to_module_connector(env=env, spaces=spaces, device=device)
         if self.normalize_observations:
-            pipeline.prepend(MeanStdFilter())
+            pipeline.prepend(BatchMeanStdFilter())
         obs_space = pipeline.input_observation_space
         if isinstance(obs_space, (gym.spaces.Dict, gym.spaces.Tuple)):
             pipeline.prepend(FlattenObservations())

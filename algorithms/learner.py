@@ -39,6 +39,11 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
     """Learner for :class:`algorithms.algorithm.VTracePPO` (one module, torch, DDP-capable)."""
 
     def build(self) -> None:
+        if not self.config.num_gpus_per_learner:
+            # Torch defaults to one thread per core of the machine; a CPU learner gets the cores it
+            # was given (the driver's learner: one), so it does not take the env runners' cores.
+            cpus = self.config.num_cpus_per_learner
+            torch.set_num_threads(max(1, int(cpus)) if isinstance(cpus, (int, float)) else 1)
         self._learner_thread_in_queue = DropOldestQueue(
             maxsize=self.config.learner_queue_size,
             size_of=lambda item: int(item[0].env_steps()) if isinstance(item, tuple) else 0,

@@ -38,8 +38,11 @@ def config_from_runner_spec(spec: dict[str, Any], num_envs: int | None = None):
     return (
         VTracePPOConfig()
         .environment(spec["env"], env_config=spec["env_config"])
-        .env_runners(num_env_runners=0, num_envs_per_env_runner=num_envs or spec["num_envs_per_env_runner"],
-                     rollout_fragment_length=spec["rollout_fragment_length"])  # fmt: skip
+        .env_runners(
+            num_env_runners=0,
+            num_envs_per_env_runner=num_envs or spec["num_envs_per_env_runner"],
+            rollout_fragment_length=spec["rollout_fragment_length"],
+        )  # fmt: skip
         .training(**spec["training"])
         .rl_module(model_config=spec["model_config"])
     )

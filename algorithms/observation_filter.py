@@ -1,0 +1,74 @@
+"""``BatchMeanStdFilter``: RLlib's ``MeanStdFilter`` connector with one statistics update per env step.
+
+RLlib's connector pushes each sub-env's observation into its running statistics one at a time (two
+Welford updates per observation, in Python). This subclass stacks the newest observation of every
+episode and merges the whole batch at once with Chan et al.'s parallel update
+
+    n' = n + m,   μ' = μ + (x̄ − μ) m / n',   S' = S + S_x + (x̄ − μ)² n m / n'
+
+(``S`` the sum of squared deviations), which equals the sequential updates, then normalises the batch
+with one array operation. The state (``RunningStat`` objects), checkpoints and the driver-side merge
+across runners are RLlib's, unchanged. Structured (Dict/Tuple) observations use RLlib's path.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from ray.rllib.connectors.env_to_module import MeanStdFilter
+from ray.rllib.utils.filter import RunningStat
+from ray.rllib.utils.numpy import SMALL_NUMBER
+
+
+def push_batch(rs: RunningStat, x: np.ndarray) -> None:
+    """Add the rows of ``x`` ([m, *shape]) to ``rs`` as m sequential ``rs.push`` calls would."""
+    m = x.shape[0]
+    if m == 0:
+        return
+    n = rs.num_pushes
+    batch_mean = x.mean(axis=0)
+    batch_ssd = ((x - batch_mean) ** 2).sum(axis=0)
+    total = n + m
+    delta = batch_mean - rs.mean_array
+    new_mean = rs.mean_array + delta * (m / total)
+    new_ssd = rs.sum_sq_diff_array + batch_ssd + delta**2 * (n * m / total)
+    # ``push`` adds the same increments to the "delta since last merge" arrays.
+    rs.mean_delta_array[...] += new_mean - rs.mean_array
+    rs.sum_sq_diff_delta_array[...] += new_ssd - rs.sum_sq_diff_array
+    rs.mean_array[...] = new_mean
+    rs.sum_sq_diff_array[...] = new_ssd
+    rs.num_pushes += m
+    rs.num_pushes_delta += m
+
+
+class BatchMeanStdFilter(MeanStdFilter):
+    """Running mean/std observation normalisation, one batched update per env step."""
+
+    def __call__(self, *, rl_module, batch: dict[str, Any], episodes: list, explore=None, persistent_data=None,
+                 **kwargs) -> Any:  # fmt: skip
+        if self._filters is None:
+            self._init_new_filters()
+        sa_episodes = list(self.single_agent_episode_iterator(episodes))
+        filters = {id(self._filters[e.agent_id]) for e in sa_episodes}
+        filt = self._filters[sa_episodes[0].agent_id] if sa_episodes else None
+        if filt is None or len(filters) > 1 or filt.no_preprocessor or filt.shape is None:
+            return super().__call__(rl_module=rl_module, batch=batch, episodes=episodes, explore=explore,
+                                    persistent_data=persistent_data, **kwargs)  # fmt: skip
+        obs = np.stack([np.asarray(e.get_observations(indices=-1)) for e in sa_episodes])
+        dtype = obs.dtype
+        if self._update_stats:
+            push_batch(filt.running_stats, obs)
+            push_batch(filt.buffer, obs)
+        x = obs
+        if filt.demean:
+            x = x - filt.running_stats.mean
+        if filt.destd:
+            x = x / (filt.running_stats.std + SMALL_NUMBER)
+        if filt.clip:
+            x = np.clip(x, -filt.clip, filt.clip)
+        x = x.astype(dtype)
+        for e, row in zip(sa_episodes, x, strict=True):
+            e.set_observations(at_indices=-1, new_data=row)
+            e.observation_space = self.observation_space
+        return batch

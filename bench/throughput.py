@@ -1,0 +1,254 @@
+"""Throughput side by side: Drover (in-Ray queue), Drover (Redis queue), stock RLlib APPO and the raw
+ceiling, on CartPole-v1, Spider-v0 and Driving-v0.
+
+    python bench/throughput.py            # 30 s windows
+    python bench/throughput.py --quick    # 4 s windows, the whole script in under 4 minutes
+
+Every system uses the env's preset (``app/presets.py``): the same env config, number of env runners
+(``--num-env-runners``, default 1), envs per runner, rollout length, train batch size and 128-128 (or
+64-64) MLPs; APPO gets the same observation connectors (flatten, mean/std filter) as stock RLlib
+offers them. After a warm-up (first learner update, then ``--warmup-s``), a window of ``--window-s``
+seconds measures:
+
+- ``env_steps_per_s``: env steps sampled by the runners;
+- ``trained_steps_per_s``: learner updates/s × train batch size (distinct sampled steps trained on);
+- ``policy_lag_mean``: learner updates between a step's sampling weights and its training;
+- the ceiling: the same vectorised envs stepped with random actions by the same number of plain
+  processes, nothing else running.
+
+Writes ``bench/results/throughput.json`` (``{"results": [...], "machine": {...}}``) and prints a
+markdown table. The Redis back-end needs ``redis-server`` on PATH (started on a free loopback port
+with a random password and stopped at the end).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import multiprocessing as mp
+import os
+import platform
+import secrets
+import shutil
+import socket
+import subprocess
+import time
+from pathlib import Path
+from typing import Any
+
+RESULTS = Path(__file__).resolve().parent / "results"
+ENVS = ("CartPole-v1", "Spider-v0", "Driving-v0")
+SYSTEMS = ("drover", "drover-redis", "rllib-appo", "ceiling")
+
+
+def _finite(x: Any) -> float | None:
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return None
+    return round(x, 2) if math.isfinite(x) else None
+
+
+# --- the raw ceiling ------------------------------------------------------------------------------
+def _step_randomly(env_name: str, env_config: dict, num_envs: int, seconds: float, out: mp.Queue) -> None:
+    import gymnasium as gym
+
+    import envs  # noqa: F401
+
+    vec = gym.make_vec(env_name, num_envs=num_envs, vectorization_mode="sync", **env_config)
+    vec.reset(seed=0)
+    vec.step(vec.action_space.sample())
+    steps, start = 0, time.perf_counter()
+    while time.perf_counter() - start < seconds:
+        vec.step(vec.action_space.sample())  # autoreset: finished sub-envs restart by themselves
+        steps += num_envs
+    out.put(steps / (time.perf_counter() - start))
+    vec.close()
+
+
+def ceiling(env_name: str, env_config: dict, num_envs: int, processes: int, seconds: float) -> dict[str, Any]:
+    ctx = mp.get_context("spawn")
+    out: mp.Queue = ctx.Queue()
+    procs = [ctx.Process(target=_step_randomly, args=(env_name, env_config, num_envs, seconds, out))
+             for _ in range(processes)]  # fmt: skip
+    for p in procs:
+        p.start()
+    rates = [out.get(timeout=seconds + 120) for _ in procs]
+    for p in procs:
+        p.join()
+    return {"env_steps_per_s": round(sum(rates), 1), "trained_steps_per_s": None, "policy_lag_mean": None}
+
+
+# --- training systems -----------------------------------------------------------------------------
+def _appo_config(spec: dict[str, Any], num_env_runners: int):
+    import gymnasium as gym
+    from ray.rllib.algorithms.appo import APPOConfig
+    from ray.rllib.connectors.env_to_module import FlattenObservations, MeanStdFilter
+
+    training = spec["training"]
+    normalize = training.get("normalize_observations", False)
+    probe = gym.make(spec["env"], **spec["env_config"])
+    structured = isinstance(probe.observation_space, (gym.spaces.Dict, gym.spaces.Tuple))
+    probe.close()
+
+    def connectors(env, spaces=None, device=None):
+        return ([FlattenObservations()] if structured else []) + ([MeanStdFilter()] if normalize else [])
+
+    model = spec["model"]
+    return (
+        APPOConfig()
+        .environment(spec["env"], env_config=spec["env_config"])
+        .env_runners(
+            num_env_runners=num_env_runners,
+            env_to_module_connector=connectors,
+            num_envs_per_env_runner=spec["env_runners"]["num_envs_per_env_runner"],
+            rollout_fragment_length=spec["env_runners"]["rollout_fragment_length"],
+        )  # fmt: skip
+        .training(
+            train_batch_size_per_learner=training["train_batch_size_per_learner"],
+            lr=training.get("lr", 3e-4),
+            gamma=training.get("gamma", 0.99),
+        )  # fmt: skip
+        .rl_module(model_config={"fcnet_hiddens": model["actor_hiddens"], "vf_share_layers": False})
+    )
+
+
+def _measure(algo, batch_size: int, warmup_s: float, window_s: float, lag_key: tuple[str, ...]) -> dict[str, Any]:
+    def read(result: dict[str, Any]) -> tuple[float, float, float]:
+        learners = result.get("learners", {})
+        steps = result.get("env_runners", {}).get("num_env_steps_sampled_lifetime", 0) or 0
+        updates = learners.get("__all_modules__", {}).get("num_learner_updates")
+        if updates is None:  # stock APPO: its trained env steps (incl. its circular-buffer replays) ÷ batch
+            updates = learners.get("__all_modules__", {}).get("num_env_steps_trained_lifetime", 0) / batch_size
+        node: Any = result
+        for key in lag_key:
+            node = node.get(key, {}) if isinstance(node, dict) else {}
+        return float(steps), float(updates or 0), node if isinstance(node, (int, float)) else math.nan
+
+    start = time.perf_counter()
+    while True:  # warm-up: the first learner update, then warmup_s more
+        result = algo.train()
+        if read(result)[1] > 0:
+            break
+        if time.perf_counter() - start > 300:
+            raise TimeoutError("no learner update within 300 s")
+    end_warmup = time.perf_counter() + warmup_s
+    while time.perf_counter() < end_warmup:
+        result = algo.train()
+    s0, u0, _ = read(result)
+    t0 = time.perf_counter()
+    lags = []
+    while time.perf_counter() - t0 < window_s:
+        result = algo.train()
+        lags.append(read(result)[2])
+    s1, u1, _ = read(result)
+    dt = time.perf_counter() - t0
+    lags = [x for x in lags if math.isfinite(x)]
+    return {
+        "env_steps_per_s": round((s1 - s0) / dt, 1),
+        "trained_steps_per_s": round((u1 - u0) * batch_size / dt, 1),
+        "policy_lag_mean": _finite(sum(lags) / len(lags)) if lags else None,
+    }
+
+
+def run_system(system: str, env_name: str, num_env_runners: int, num_envs: int | None, warmup_s: float,
+               window_s: float, redis_url: str | None) -> dict[str, Any]:  # fmt: skip
+    from app.experiment import Experiment
+
+    experiment = Experiment(env=env_name, seed=0, num_env_runners=num_env_runners, num_envs_per_runner=num_envs,
+                            sample_queue=redis_url if system == "drover-redis" else "ray")  # fmt: skip
+    spec = experiment.resolved()
+    batch = spec["training"]["train_batch_size_per_learner"]
+    if system == "ceiling":
+        return ceiling(env_name, spec["env_config"], spec["env_runners"]["num_envs_per_env_runner"], num_env_runners,
+                       window_s)  # fmt: skip
+    if system == "rllib-appo":
+        config = _appo_config(spec, num_env_runners)
+        lag_key = ("learners", "default_policy", "diff_num_grad_updates_vs_sampler_policy")
+    else:
+        config = experiment.build_config()
+        if system == "drover-redis":  # its own namespace per env
+            config.training(redis_key_prefix=f"bench-{env_name}")
+        lag_key = ("learners", "default_policy", "policy_lag_mean")
+    algo = config.build_algo()
+    try:
+        return _measure(algo, batch, warmup_s, window_s, lag_key)
+    finally:
+        algo.stop()
+
+
+def _redis_server() -> tuple[subprocess.Popen, str]:
+    binary = shutil.which("redis-server")
+    if binary is None:
+        raise SystemExit("redis-server not found (apt-get install redis-server), or pass --systems without it")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    password = secrets.token_hex(16)
+    proc = subprocess.Popen([binary, "--port", str(port), "--bind", "127.0.0.1", "--requirepass", password,
+                             "--save", "", "--appendonly", "no"], stdout=subprocess.DEVNULL)  # fmt: skip
+    time.sleep(0.5)
+    return proc, f"redis://:{password}@127.0.0.1:{port}/0"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quick", action="store_true", help="short windows: the whole script in under 4 minutes")
+    parser.add_argument("--envs", nargs="*", default=list(ENVS), choices=ENVS)
+    parser.add_argument("--systems", nargs="*", default=list(SYSTEMS), choices=SYSTEMS)
+    parser.add_argument("--num-env-runners", type=int, default=1)
+    parser.add_argument("--num-envs-per-runner", type=int, help="override the presets' envs per runner")
+    parser.add_argument("--window-s", type=float)
+    parser.add_argument("--warmup-s", type=float)
+    parser.add_argument("--output", type=Path, default=RESULTS / "throughput.json")
+    args = parser.parse_args()
+    window = args.window_s or (4.0 if args.quick else 30.0)
+    warmup = args.warmup_s if args.warmup_s is not None else (0.5 if args.quick else 10.0)
+
+    import ray
+
+    os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+    ray.init(num_cpus=args.num_env_runners + 2, include_dashboard=False, log_to_driver=False)
+    redis_proc, redis_url = _redis_server() if "drover-redis" in args.systems else (None, None)
+    results = []
+    start = time.perf_counter()
+    try:
+        for env_name in args.envs:
+            for system in args.systems:
+                row = {"env": env_name, "system": system,
+                       **run_system(system, env_name, args.num_env_runners, args.num_envs_per_runner, warmup, window,
+                                    redis_url)}  # fmt: skip
+                results.append(row)
+                print(json.dumps(row), flush=True)
+    finally:
+        ray.shutdown()
+        if redis_proc is not None:
+            redis_proc.terminate()
+            redis_proc.wait(timeout=10)
+    machine = {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
+               "ray": ray.__version__, "num_env_runners": args.num_env_runners, "window_s": window,
+               "num_envs_per_runner": args.num_envs_per_runner or "preset",
+               "warmup_s": warmup, "quick": args.quick, "wall_s": round(time.perf_counter() - start, 1)}  # fmt: skip
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    args.output.write_text(json.dumps({"results": results, "machine": machine}, indent=2))
+    print(markdown_table(results))
+
+
+def markdown_table(results: list[dict[str, Any]]) -> str:
+    ceilings = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "ceiling"}
+    appo = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "rllib-appo"}
+    lines = ["| env | system | env steps/s | trained steps/s | policy lag | × APPO | % of ceiling |",
+             "|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    for r in results:
+        vs_appo = f"{r['env_steps_per_s'] / appo[r['env']]:.2f}" if appo.get(r["env"]) else "–"
+        vs_ceiling = f"{100 * r['env_steps_per_s'] / ceilings[r['env']]:.0f} %" if ceilings.get(r["env"]) else "–"
+        trained = "–" if r["trained_steps_per_s"] is None else f"{r['trained_steps_per_s']:,.0f}"
+        lag = "–" if r["policy_lag_mean"] is None else f"{r['policy_lag_mean']:.2f}"
+        lines.append(f"| {r['env']} | {r['system']} | {r['env_steps_per_s']:,.0f} | {trained} | {lag} | {vs_appo} | "
+                     f"{vs_ceiling} |")  # fmt: skip
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    main()
