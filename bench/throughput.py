@@ -2,7 +2,7 @@
 ceiling, on CartPole-v1, Spider-v0 and Driving-v0.
 
     python bench/throughput.py            # 30 s windows
-    python bench/throughput.py --quick    # 4 s windows, the whole script in under 4 minutes
+    python bench/throughput.py --quick    # 3 s windows, the whole script in under 4 minutes
 
 Every system uses the env's preset (``app/presets.py``): the same env config, number of env runners
 (``--num-env-runners``, default 1), envs per runner, rollout length, train batch size and 128-128 (or
@@ -15,6 +15,9 @@ seconds measures:
 - ``policy_lag_mean``: learner updates between a step's sampling weights and its training;
 - the ceiling: the same vectorised envs stepped with random actions by the same number of plain
   processes, nothing else running.
+
+``--quick`` starts each window once the runners have sampled (not after the first learner update), so
+on Driving-v0 a 3 s window can end before the first 2048-step batch is trained (trained steps/s 0).
 
 Writes ``bench/results/throughput.json`` (``{"results": [...], "machine": {...}}``) and prints a
 markdown table. The Redis back-end needs ``redis-server`` on PATH (started on a free loopback port
@@ -68,7 +71,8 @@ def _step_randomly(env_name: str, env_config: dict, num_envs: int, seconds: floa
 
 
 def ceiling(env_name: str, env_config: dict, num_envs: int, processes: int, seconds: float) -> dict[str, Any]:
-    ctx = mp.get_context("spawn")
+    # Forked before Ray starts (see main), so the children inherit the imported envs.
+    ctx = mp.get_context("fork")
     out: mp.Queue = ctx.Queue()
     procs = [ctx.Process(target=_step_randomly, args=(env_name, env_config, num_envs, seconds, out))
              for _ in range(processes)]  # fmt: skip
@@ -114,7 +118,8 @@ def _appo_config(spec: dict[str, Any], num_env_runners: int):
     )
 
 
-def _measure(algo, batch_size: int, warmup_s: float, window_s: float, lag_key: tuple[str, ...]) -> dict[str, Any]:
+def _measure(algo, batch_size: int, warmup_s: float, window_s: float, lag_key: tuple[str, ...],
+             wait_for_update: bool = True) -> dict[str, Any]:  # fmt: skip
     def read(result: dict[str, Any]) -> tuple[float, float, float]:
         learners = result.get("learners", {})
         steps = result.get("env_runners", {}).get("num_env_steps_sampled_lifetime", 0) or 0
@@ -127,9 +132,9 @@ def _measure(algo, batch_size: int, warmup_s: float, window_s: float, lag_key: t
         return float(steps), float(updates or 0), node if isinstance(node, (int, float)) else math.nan
 
     start = time.perf_counter()
-    while True:  # warm-up: the first learner update, then warmup_s more
+    while True:  # warm-up: the first learner update (quick: the first sampled steps), then warmup_s more
         result = algo.train()
-        if read(result)[1] > 0:
+        if read(result)[1 if wait_for_update else 0] > 0:
             break
         if time.perf_counter() - start > 300:
             raise TimeoutError("no learner update within 300 s")
@@ -153,7 +158,7 @@ def _measure(algo, batch_size: int, warmup_s: float, window_s: float, lag_key: t
 
 
 def run_system(system: str, env_name: str, num_env_runners: int, num_envs: int | None, warmup_s: float,
-               window_s: float, redis_url: str | None) -> dict[str, Any]:  # fmt: skip
+               window_s: float, redis_url: str | None, quick: bool = False) -> dict[str, Any]:  # fmt: skip
     from app.experiment import Experiment
 
     experiment = Experiment(env=env_name, seed=0, num_env_runners=num_env_runners, num_envs_per_runner=num_envs,
@@ -173,7 +178,7 @@ def run_system(system: str, env_name: str, num_env_runners: int, num_envs: int |
         lag_key = ("learners", "default_policy", "policy_lag_mean")
     algo = config.build_algo()
     try:
-        return _measure(algo, batch, warmup_s, window_s, lag_key)
+        return _measure(algo, batch, warmup_s, window_s, lag_key, wait_for_update=not quick)
     finally:
         algo.stop()
 
@@ -203,24 +208,34 @@ def main() -> None:
     parser.add_argument("--warmup-s", type=float)
     parser.add_argument("--output", type=Path, default=RESULTS / "throughput.json")
     args = parser.parse_args()
-    window = args.window_s or (4.0 if args.quick else 30.0)
-    warmup = args.warmup_s if args.warmup_s is not None else (0.5 if args.quick else 10.0)
+    window = args.window_s or (3.0 if args.quick else 30.0)
+    warmup = args.warmup_s if args.warmup_s is not None else (0.0 if args.quick else 10.0)
+
+    start = time.perf_counter()
+    import envs  # noqa: F401  (before forking the ceiling processes)
+
+    results = []
+    if "ceiling" in args.systems:  # first, in plain forked processes, before Ray and torch threads exist
+        for env_name in args.envs:
+            results.append({"env": env_name, "system": "ceiling",
+                            **run_system("ceiling", env_name, args.num_env_runners, args.num_envs_per_runner, warmup,
+                                         window, None)})  # fmt: skip
+            print(json.dumps(results[-1]), flush=True)
 
     import ray
 
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
     ray.init(num_cpus=args.num_env_runners + 2, include_dashboard=False, log_to_driver=False)
     redis_proc, redis_url = _redis_server() if "drover-redis" in args.systems else (None, None)
-    results = []
-    start = time.perf_counter()
     try:
         for env_name in args.envs:
-            for system in args.systems:
+            for system in (s for s in args.systems if s != "ceiling"):
                 row = {"env": env_name, "system": system,
                        **run_system(system, env_name, args.num_env_runners, args.num_envs_per_runner, warmup, window,
-                                    redis_url)}  # fmt: skip
+                                    redis_url, quick=args.quick)}  # fmt: skip
                 results.append(row)
                 print(json.dumps(row), flush=True)
+        results.sort(key=lambda r: (args.envs.index(r["env"]), SYSTEMS.index(r["system"])))
     finally:
         ray.shutdown()
         if redis_proc is not None:
