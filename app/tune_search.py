@@ -140,8 +140,9 @@ def _scheduler(name: str, stop_timesteps: int, mutations: dict[str, Any]):
     if name == "asha":
         return ASHAScheduler(time_attr=STEPS, max_t=stop_timesteps, grace_period=max(stop_timesteps // 8, 1),
                              reduction_factor=2)  # fmt: skip
+    # The first iterations report no env steps and no return yet: PBT waits for them (require_attrs off).
     return PopulationBasedTraining(time_attr=STEPS, perturbation_interval=max(stop_timesteps // 8, 1),
-                                   hyperparam_mutations=mutations)  # fmt: skip
+                                   hyperparam_mutations=mutations, require_attrs=False)  # fmt: skip
 
 
 def _searched_values(config: dict[str, Any], terms: list[SearchTerm]) -> dict[str, Any]:
@@ -180,6 +181,7 @@ def run_search(
     # The first iterations finish no episode, so their results carry no return yet.
     os.environ["TUNE_DISABLE_STRICT_METRIC_CHECKING"] = "1"
     space, mutations = _param_space(experiment, terms)
+    pbt = scheduler == "pbt"
     per_trial = experiment.num_env_runners + max(experiment.num_learners, 1)
     init_ray(num_cpus=per_trial * max_concurrent + 1)
     if resume:
@@ -200,9 +202,10 @@ def run_search(
                 name=EXPERIMENT_NAME,
                 storage_path=str(output),
                 stop={STEPS: stop_timesteps},
+                # PBT clones trials from their latest checkpoint: keep frequent ones.
                 checkpoint_config=tune.CheckpointConfig(
-                    checkpoint_at_end=True, num_to_keep=2, checkpoint_frequency=10
-                ),  # fmt: skip
+                    checkpoint_at_end=True, num_to_keep=4 if pbt else 2, checkpoint_frequency=2 if pbt else 10
+                ),
                 verbose=1,
             ),
         )

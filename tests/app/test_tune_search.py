@@ -94,3 +94,16 @@ def test_search_is_interrupted_then_resumed_and_reports_the_best(tmp_path):
     assert "best_return" in resumed  # the results table
     report = evaluate(Path(summary["checkpoint"]), episodes=1)  # the best checkpoint can be evaluated
     assert report["env"] == "CartPole-v1" and report["episode_return_mean"] > 0
+
+
+@pytest.mark.slow
+def test_pbt_search_runs_and_perturbs(tmp_path):
+    out = tmp_path / "pbt"
+    args = ["--env", "CartPole-v1", "--scheduler", "pbt", "--num-samples", "2", "--max-concurrent", "2",
+            "--search", "lr=loguniform:1e-4:1e-3", "--stop-timesteps", "8000", "--output", str(out), *TINY]  # fmt: skip
+    proc = _tune(args)
+    log = _finish(proc, 400)
+    assert proc.returncode == 0, log[-3000:]
+    summary = json.loads((out / "best_config.json").read_text())
+    assert len(summary["trials"]) == 2 and all(t["error"] is None for t in summary["trials"]), log[-3000:]
+    assert "[Explore] Perturbed" in log  # PBT cloned a trial and changed its lr
