@@ -16,6 +16,7 @@ the critic is not built.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import gymnasium as gym
@@ -33,6 +34,7 @@ from ray.rllib.core.rl_module.apis.value_function_api import ValueFunctionAPI
 from ray.rllib.core.rl_module.torch import TorchRLModule
 from torch import nn
 
+_HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 DEFAULT_MODEL_CONFIG: dict[str, Any] = {
     "actor_hiddens": [128, 128],
@@ -138,6 +140,8 @@ class ActorCriticModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         out = self.actor(obs)
         if not any(k == "gauss" for k in self._leaf_kinds):
             return out
+        if len(self._leaf_kinds) == 1:
+            return torch.cat([out, self.log_std.expand_as(out)], dim=-1)
         parts, offset, std_offset = [], 0, 0
         for n, kind in zip(self._leaf_sizes, self._leaf_kinds, strict=True):
             head = out[..., offset : offset + n]
@@ -152,6 +156,35 @@ class ActorCriticModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
 
     def _forward(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
         return {Columns.ACTION_DIST_INPUTS: self._dist_inputs(batch[Columns.OBS])}
+
+    def forward_exploration(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        """RLlib's, without the ``eval()``/``train()`` switch around every call: the module has no
+        dropout or batch-norm, and the switch walks the module tree twice per env step."""
+        return self._forward_exploration(batch, **kwargs)
+
+    def forward_inference(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        """As ``forward_exploration``: no train/eval switch."""
+        return self._forward_inference(batch, **kwargs)
+
+    def _forward_exploration(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        """Distribution inputs plus a sampled action ``a ~ π_θ(·|s)`` and ``log π_θ(a|s)`` (what RLlib's
+        ``GetActions`` connector would add). For a single Box, ``a = μ + σ ε`` with ``ε ~ N(0, I)`` and
+
+            log π_θ(a|s) = −½ Σ_i ε_i² − Σ_i log σ_i − (d/2) log 2π.
+        """
+        with torch.no_grad():
+            if self._leaf_kinds != ["gauss"]:
+                inputs = self._dist_inputs(batch[Columns.OBS])
+                dist = self._dist_cls.from_logits(inputs)
+                action = dist.sample()
+                return {Columns.ACTION_DIST_INPUTS: inputs, Columns.ACTIONS: action,
+                        Columns.ACTION_LOGP: dist.logp(action)}  # fmt: skip
+            mean = self.actor(batch[Columns.OBS])
+            eps = torch.randn_like(mean)
+            action = torch.addcmul(mean, eps, self.log_std.exp())
+            logp = eps.square().sum(-1).mul(-0.5).sub(self.log_std.sum() + mean.shape[-1] * _HALF_LOG_2PI)
+            inputs = torch.cat([mean, self.log_std.expand_as(mean)], dim=-1)
+        return {Columns.ACTION_DIST_INPUTS: inputs, Columns.ACTIONS: action, Columns.ACTION_LOGP: logp}
 
     def _forward_train(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
         """Policy inputs and ``VF_PREDS`` = v_φ(s) in normalised units (inside the DDP forward)."""

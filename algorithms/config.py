@@ -49,6 +49,12 @@ from ray.rllib.connectors.env_to_module import FlattenObservations
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 
 from algorithms.actor_critic_module import ActorCriticModule, validate_model_config
+from algorithms.batched_connectors import (
+    ENV_TO_MODULE_DEFAULTS,
+    MODULE_TO_ENV_DEFAULTS,
+    BatchedActionsToEnv,
+    BatchedObservations,
+)
 from algorithms.observation_filter import BatchMeanStdFilter
 
 MAX_NUM_EPOCHS = 32
@@ -113,8 +119,9 @@ class VTracePPOConfig(IMPALAConfig):
         self.min_time_s_per_iteration = 1
         self.num_gpu_loader_threads = 1
         self.timeout_s_sampler_manager = 0.02
-        # Runners pick up the newest weights before each sample; the driver does not wait for them.
-        self.max_requests_in_flight_per_env_runner = 1
+        # Two sample requests per runner, so a runner starts its next fragment without waiting for the
+        # driver's loop; it pulls the newest weights at the start of each, so lag grows by < 1 update.
+        self.max_requests_in_flight_per_env_runner = 2
 
     def training(
         self,
@@ -230,14 +237,39 @@ class VTracePPOConfig(IMPALAConfig):
 
     def build_env_to_module_connector(self, env=None, spaces=None, device=None):
         """RLlib's pipeline, preceded by ``FlattenObservations`` (Dict/Tuple observations) and, with
-        ``normalize_observations``, a ``MeanStdFilter`` (its statistics are part of the checkpoint)."""
+        ``normalize_observations``, a ``MeanStdFilter`` (its statistics are part of the checkpoint);
+        RLlib's per-item default pieces become ``BatchedObservations`` (``algorithms.batched_connectors``)."""
         pipeline = super().build_env_to_module_connector(env=env, spaces=spaces, device=device)
+        if self._batched_connectors(self.add_default_connectors_to_env_to_module_pipeline):
+            for name in ENV_TO_MODULE_DEFAULTS:
+                pipeline.remove(name)
+            pipeline.append(BatchedObservations())
         if self.normalize_observations:
             pipeline.prepend(BatchMeanStdFilter())
         obs_space = pipeline.input_observation_space
         if isinstance(obs_space, (gym.spaces.Dict, gym.spaces.Tuple)):
             pipeline.prepend(FlattenObservations())
         return pipeline
+
+    def build_module_to_env_connector(self, env=None, spaces=None):
+        """RLlib's pipeline, its per-item default pieces after ``GetActions`` replaced by
+        ``BatchedActionsToEnv``; custom module-to-env connectors keep RLlib's pipeline."""
+        pipeline = super().build_module_to_env_connector(env=env, spaces=spaces)
+        if self._batched_connectors(self.add_default_connectors_to_module_to_env_pipeline) and (
+            self._module_to_env_connector is None
+        ):
+            for name in MODULE_TO_ENV_DEFAULTS:
+                pipeline.remove(name)
+            pipeline.append(BatchedActionsToEnv(normalize_actions=self.normalize_actions,
+                                                clip_actions=self.clip_actions))  # fmt: skip
+        return pipeline
+
+    def _batched_connectors(self, defaults_added: bool) -> bool:
+        """Batched pieces fit where RLlib's defaults are used, with one agent and a stateless module
+        (``ActorCriticModule``: no time axis, no recurrent state)."""
+        module_class = self.get_rl_module_spec().module_class
+        return (defaults_added and not self.is_multi_agent and isinstance(module_class, type)
+                and issubclass(module_class, ActorCriticModule))  # fmt: skip
 
     def get_default_learner_class(self):
         from algorithms.learner import VTracePPOTorchLearner

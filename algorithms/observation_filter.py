@@ -21,21 +21,25 @@ from ray.rllib.utils.filter import RunningStat
 from ray.rllib.utils.numpy import SMALL_NUMBER
 
 
-def push_batch(rs: RunningStat, x: np.ndarray) -> None:
+def batch_moments(x: np.ndarray) -> tuple[int, np.ndarray, np.ndarray]:
+    """``(m, x̄, S_x)`` of the rows of ``x`` ([m, *shape])."""
+    mean = x.mean(axis=0)
+    return x.shape[0], mean, np.square(x - mean).sum(axis=0)
+
+
+def push_batch(rs: RunningStat, x: np.ndarray, moments: tuple[int, np.ndarray, np.ndarray] | None = None) -> None:
     """Add the rows of ``x`` ([m, *shape]) to ``rs`` as m sequential ``rs.push`` calls would."""
-    m = x.shape[0]
+    m, batch_mean, batch_ssd = moments or batch_moments(x)
     if m == 0:
         return
     n = rs.num_pushes
-    batch_mean = x.mean(axis=0)
-    batch_ssd = ((x - batch_mean) ** 2).sum(axis=0)
     total = n + m
     delta = batch_mean - rs.mean_array
     new_mean = rs.mean_array + delta * (m / total)
     new_ssd = rs.sum_sq_diff_array + batch_ssd + delta**2 * (n * m / total)
     # ``push`` adds the same increments to the "delta since last merge" arrays.
-    rs.mean_delta_array[...] += new_mean - rs.mean_array
-    rs.sum_sq_diff_delta_array[...] += new_ssd - rs.sum_sq_diff_array
+    rs.mean_delta_array += new_mean - rs.mean_array
+    rs.sum_sq_diff_delta_array += new_ssd - rs.sum_sq_diff_array
     rs.mean_array[...] = new_mean
     rs.sum_sq_diff_array[...] = new_ssd
     rs.num_pushes += m
@@ -57,9 +61,10 @@ class BatchMeanStdFilter(MeanStdFilter):
                                     persistent_data=persistent_data, **kwargs)  # fmt: skip
         obs = np.stack([np.asarray(e.get_observations(indices=-1)) for e in sa_episodes])
         dtype = obs.dtype
-        if self._update_stats:
-            push_batch(filt.running_stats, obs)
-            push_batch(filt.buffer, obs)
+        if self._update_stats and len(obs):
+            moments = batch_moments(obs)
+            push_batch(filt.running_stats, obs, moments)
+            push_batch(filt.buffer, obs, moments)
         x = obs
         if filt.demean:
             x = x - filt.running_stats.mean
@@ -70,5 +75,6 @@ class BatchMeanStdFilter(MeanStdFilter):
         x = x.astype(dtype)
         for e, row in zip(sa_episodes, x, strict=True):
             e.set_observations(at_indices=-1, new_data=row)
-            e.observation_space = self.observation_space
+            if e.observation_space is not self.observation_space:
+                e.observation_space = self.observation_space
         return batch

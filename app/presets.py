@@ -15,12 +15,13 @@ Preset = dict[str, Any]
 _SMALL_MLP = {"actor_hiddens": [64, 64], "critic_hiddens": [64, 64]}
 
 
-def _control_preset(env_config: dict[str, Any], lr: float, gamma: float, stop_timesteps: int) -> Preset:
-    """The shared shape of the Spider and Driving presets: 8 envs per runner, 2048-step batches cut
-    into 4 minibatches of 512 steps (whole 64-step rows), 4 passes."""
+def _control_preset(env_config: dict[str, Any], lr: float, gamma: float, stop_timesteps: int,
+                    num_envs: int) -> Preset:  # fmt: skip
+    """The shared shape of the Spider and Driving presets: ``num_envs`` envs per runner, 64-step
+    rollouts, 2048-step batches cut into 4 minibatches of 512 steps (whole 64-step rows), 4 passes."""
     return {
         "env_config": env_config,
-        "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 64},
+        "env_runners": {"num_envs_per_env_runner": num_envs, "rollout_fragment_length": 64},
         "training": {
             "lr": lr,
             "gamma": gamma,
@@ -68,9 +69,10 @@ PRESETS: dict[str, dict[str, Preset]] = {
             lr=2e-4,
             gamma=0.99,
             stop_timesteps=5_000_000,
+            num_envs=32,
         )
     },
-    "Driving-v0": {"default": _control_preset({}, lr=3e-4, gamma=0.99, stop_timesteps=2_000_000)},
+    "Driving-v0": {"default": _control_preset({}, lr=3e-4, gamma=0.99, stop_timesteps=2_000_000, num_envs=8)},
 }
 
 

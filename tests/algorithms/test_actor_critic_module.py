@@ -44,6 +44,20 @@ def test_gaussian_with_state_independent_log_std():
     assert dist.logp(dist.sample()).shape == (5,)
 
 
+def test_fused_gaussian_sampling_matches_the_distribution():
+    """a = μ + σ ε and its log-density equal what the action distribution gives for the same inputs."""
+    m = make(gym.spaces.Box(-1, 1, (3,), np.float32), actor_hiddens=[8])
+    with torch.no_grad():
+        m.log_std.copy_(torch.tensor([-1.0, 0.0, 0.5]))
+    obs = torch.randn(1, 6).expand(20_000, 6)
+    out = m.forward_exploration({Columns.OBS: obs})
+    dist = m.get_exploration_action_dist_cls().from_logits(out[Columns.ACTION_DIST_INPUTS])
+    torch.testing.assert_close(out[Columns.ACTION_LOGP], dist.logp(out[Columns.ACTIONS]), atol=1e-5, rtol=1e-5)
+    mean, std = out[Columns.ACTION_DIST_INPUTS][0, :3], out[Columns.ACTION_DIST_INPUTS][0, 3:].exp()
+    torch.testing.assert_close(out[Columns.ACTIONS].mean(0), mean, atol=0.05, rtol=0)
+    torch.testing.assert_close(out[Columns.ACTIONS].std(0), std, atol=0.05, rtol=0.03)
+
+
 def test_multi_distribution_for_dict_actions():
     space = gym.spaces.Dict({"controls": gym.spaces.Box(-1, 1, (3,)), "turn_signal": gym.spaces.Discrete(3)})
     m = make(space, actor_hiddens=[8])
