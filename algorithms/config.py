@@ -119,9 +119,8 @@ class VTracePPOConfig(IMPALAConfig):
         self.min_time_s_per_iteration = 1
         self.num_gpu_loader_threads = 1
         self.timeout_s_sampler_manager = 0.02
-        # Two sample requests per runner, so a runner starts its next fragment without waiting for the
-        # driver's loop; it pulls the newest weights at the start of each, so lag grows by < 1 update.
-        self.max_requests_in_flight_per_env_runner = 2
+        # Runners pick up the newest weights before each sample; the driver does not wait for them.
+        self.max_requests_in_flight_per_env_runner = 1
 
     def training(
         self,

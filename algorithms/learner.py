@@ -15,6 +15,7 @@ bootstrap-only step that RLlib appends, ``LOSS_MASK`` = 0 there):
 
 from __future__ import annotations
 
+import threading
 from typing import Any
 
 import torch
@@ -35,6 +36,16 @@ POLICY_LAG = "policy_lag"
 FRESH = "fresh"
 
 
+class _ResultsReady(threading.Event):
+    """The learner thread sets this when it has results; ``IMPALALearner.update()`` waits on it every
+    ``broadcast_interval`` calls. Here that wait only looks, so a driver that hosts the learner goes on
+    collecting samples (and its runners on sampling) while the learner thread trains; the results come
+    with a later call, and what the learner cannot keep up with is dropped from its queue and counted."""
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return super().wait(0)
+
+
 class VTracePPOTorchLearner(IMPALATorchLearner):
     """Learner for :class:`algorithms.algorithm.VTracePPO` (one module, torch, DDP-capable)."""
 
@@ -50,6 +61,8 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
             on_drop=self._count_dropped_batch_as_done,
         )
         super().build()
+        if self.config.num_learners == 0:  # the driver's own learner (remote ones keep RLlib's wait)
+            self._agg_event = _ResultsReady()
         self._popart: dict[str, PopArt] = {}
         self._kl_coeff: dict[str, float] = {}
         self._last_targets: dict[str, torch.Tensor] = {}

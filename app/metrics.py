@@ -9,6 +9,15 @@ from typing import Any
 MODULE = "default_policy"
 
 
+def finite_or_none(x: Any, digits: int = 4) -> float | None:
+    """``x`` as a rounded float for JSON results; None where it is missing, not a number or not finite."""
+    try:
+        value = float(x)
+    except (TypeError, ValueError):
+        return None
+    return round(value, digits) if math.isfinite(value) else None
+
+
 def _get(result: dict[str, Any], *path: str, default: float = math.nan) -> float:
     node: Any = result
     for key in path:

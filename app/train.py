@@ -19,7 +19,7 @@ from typing import Any
 
 from app.dashboard_metrics import DashboardMetrics
 from app.experiment import EXPERIMENT_FILE, Experiment, UsageError
-from app.metrics import IterationMetrics, MetricsTracker
+from app.metrics import IterationMetrics, MetricsTracker, finite_or_none
 from app.plots import plot_learning_curve
 from app.progress import ProgressWriter
 
@@ -151,8 +151,8 @@ def train(
         "stop_reason": reason,
         "iterations": last.iteration if last else 0,
         "env_steps": last.env_steps if last else 0,
-        "episode_return_mean": _finite(last.episode_return_mean) if last else None,
-        "best_episode_return_mean": _finite(last.best_episode_return_mean) if last else None,
+        "episode_return_mean": finite_or_none(last.episode_return_mean) if last else None,
+        "best_episode_return_mean": finite_or_none(last.best_episode_return_mean) if last else None,
         "wall_s": round(wall, 2),
         "env_steps_per_s": round((last.env_steps if last else 0) / max(wall, 1e-9), 1),
         "checkpoint": checkpoint,
@@ -169,7 +169,3 @@ def save_checkpoint(algo, experiment: Experiment, path: Path) -> str:
     checkpoint = Path(algo.save_to_path(str(path.resolve())))
     (checkpoint / EXPERIMENT_FILE).write_text(json.dumps(experiment.resolved(), indent=2, default=str))
     return str(checkpoint)
-
-
-def _finite(x: float) -> float | None:
-    return None if x is None or not math.isfinite(x) else round(float(x), 4)

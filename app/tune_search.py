@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Any
 
 from app.experiment import EXPERIMENT_FILE, Experiment, UsageError
+from app.metrics import finite_or_none
 
 METRIC = "env_runners/episode_return_mean"
 STEPS = "env_runners/num_env_steps_sampled_lifetime"
@@ -221,8 +222,8 @@ def run_search(
                 "path": result.path,
                 "params": _searched_values(result.config, terms),
                 "env_steps": int(runners.get("num_env_steps_sampled_lifetime", 0)),
-                "episode_return_mean": _finite(runners.get("episode_return_mean")),
-                "best_episode_return_mean": _finite(max(returns)) if len(returns) else None,
+                "episode_return_mean": finite_or_none(runners.get("episode_return_mean")),
+                "best_episode_return_mean": finite_or_none(max(returns)) if len(returns) else None,
                 "error": str(result.error).splitlines()[0] if result.error else None,
                 "checkpoint": result.checkpoint.path if result.checkpoint else None,
             }
@@ -244,14 +245,6 @@ def run_search(
                                                            for t in terms}).resolved()})  # fmt: skip
     (output / "best_config.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
-
-
-def _finite(x: Any) -> float | None:
-    try:
-        value = float(x)
-    except (TypeError, ValueError):
-        return None
-    return round(value, 4) if math.isfinite(value) else None
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:

@@ -40,17 +40,11 @@ import time
 from pathlib import Path
 from typing import Any
 
+from app.metrics import finite_or_none
+
 RESULTS = Path(__file__).resolve().parent / "results"
 ENVS = ("CartPole-v1", "Spider-v0", "Driving-v0")
 SYSTEMS = ("drover", "drover-redis", "rllib-appo", "ceiling")
-
-
-def _finite(x: Any) -> float | None:
-    try:
-        x = float(x)
-    except (TypeError, ValueError):
-        return None
-    return round(x, 2) if math.isfinite(x) else None
 
 
 # --- the raw ceiling ------------------------------------------------------------------------------
@@ -153,7 +147,7 @@ def _measure(algo, batch_size: int, warmup_s: float, window_s: float, lag_key: t
     return {
         "env_steps_per_s": round((s1 - s0) / dt, 1),
         "trained_steps_per_s": round((u1 - u0) * batch_size / dt, 1),
-        "policy_lag_mean": _finite(sum(lags) / len(lags)) if lags else None,
+        "policy_lag_mean": finite_or_none(sum(lags) / len(lags), digits=2) if lags else None,
     }
 
 

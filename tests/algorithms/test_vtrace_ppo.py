@@ -84,6 +84,31 @@ def test_driver_blocks_when_no_sample_is_ready(ray_local):
     del ray
 
 
+def test_runners_do_not_wait_for_a_slow_learner(ray_local, monkeypatch):
+    """With the learner slowed to one 256-step update per 2 s the runners still sample at their own pace
+    (thousands of steps/s): the learner's queue drops the oldest batches instead of the driver waiting
+    for the learner thread (then sampling is paced at ~128 steps/s, < 2,000 steps in 15 iterations)."""
+    from algorithms.learner import VTracePPOTorchLearner
+
+    compute_loss = VTracePPOTorchLearner.compute_loss_for_module
+
+    def slow_loss(self, **kwargs):
+        time.sleep(0.5)
+        return compute_loss(self, **kwargs)
+
+    monkeypatch.setattr(VTracePPOTorchLearner, "compute_loss_for_module", slow_loss)
+    algo = small_config(num_epochs=4, minibatch_size=256).build_algo()
+    try:
+        result = train_until(algo, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 4000,
+                             max_iters=15)  # fmt: skip
+        sampled = result["env_runners"]["num_env_steps_sampled_lifetime"]
+        queue = algo.learner_group._learner._learner_thread_in_queue  # the driver's own learner
+        assert sampled > 4000, sampled
+        assert queue.dropped_steps > 0
+    finally:
+        algo.stop()
+
+
 def _filter_stats(state):
     (filt,) = (v for k, v in state["env_to_module_connector"].items() if "MeanStdFilter" in k)
     (agent,) = filt.values()
