@@ -11,9 +11,14 @@ from app.experiment import Experiment
 
 pytestmark = pytest.mark.slow
 
-# Measured on the 2-core machine (seed 0, CartPole preset, 2 learners × 512-step batches): mean return
-# 303.6 after 230k env steps, 474 after 236k; the 1-learner test's threshold with a larger budget.
-THRESHOLD, BUDGET = 450.0, 400_000
+# Measured on the 2-core machine (seed 0, CartPole preset, 2 learners × 512-step batches): the 1-learner
+# test's threshold. Two CPU learners are the bottleneck here, and since the env runner got faster
+# (batched connectors) it samples more than they train: RLlib's LearnerGroup drops ~30 % of the batches
+# (`learner_group._ts_dropped`), so the budget in sampled steps is larger. Before that change: 500 after
+# 278k sampled steps and 474 after 240k (424–472 updates); after it: 500 at 319k and 384k (430–480
+# updates), best 340 / 373 after 400k, 425 after 651k (832 updates). Async CartPole runs vary ~2× in
+# updates to the threshold; the budget is 1.5× the longest run seen (~5 min at most).
+THRESHOLD, BUDGET = 450.0, 1_000_000
 
 
 def _weights(algo) -> list[dict[str, np.ndarray]]:
