@@ -23,7 +23,7 @@ setting                         default    meaning
 ``grad_clip``                   0.5        global-norm gradient clipping (``None``: off)
 ``max_policy_lag``              None       drop steps sampled more than this many updates ago
 ``broadcast_interval``          1          learner updates between weight broadcasts
-``learner_queue_size``          4          bounded learner in-queue (drop-oldest, counted)
+``learner_queue_size``          1          bounded learner in-queue (drop-oldest, counted): the newest batch waits
 ``timeout_s_sampler_manager``   0.02       driver blocks up to this long when no sample is ready
 ``normalize_observations``      False      running mean/std observation filter (checkpointed)
 ``sample_queue``                "ray"      "ray": episodes travel as Ray object refs; or
@@ -111,7 +111,7 @@ class VTracePPOConfig(IMPALAConfig):
         self.entropy_coeff = 0.0
         self.grad_clip = 0.5
         self.lr = 3e-4
-        self.learner_queue_size = 4
+        self.learner_queue_size = 1
         self.num_env_runners = 1
         self.num_learners = 0
         self.rollout_fragment_length = 64
