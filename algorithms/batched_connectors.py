@@ -110,9 +110,9 @@ class BatchedActionsToEnv(ConnectorV2):
         batch = {k: v.numpy() if isinstance(v, torch.Tensor) else tree.map_structure(_to_numpy, v)
                  for k, v in batch.items()}  # fmt: skip
         if self.normalize_actions or self.clip_actions:
-            actions = batch[Columns.ACTIONS]
-            if isinstance(self._bounds, _Bounds):
-                batch[Columns.ACTIONS_FOR_ENV] = self._to_env(actions, self._bounds)
+            actions, bounds = batch[Columns.ACTIONS], self._bounds
+            if bounds is None or isinstance(bounds, _Bounds):  # a single Discrete or Box space
+                batch[Columns.ACTIONS_FOR_ENV] = self._to_env(actions, bounds)
             else:
-                batch[Columns.ACTIONS_FOR_ENV] = tree.map_structure(self._to_env, actions, self._bounds)
+                batch[Columns.ACTIONS_FOR_ENV] = tree.map_structure(self._to_env, actions, bounds)
         return batch
