@@ -46,14 +46,16 @@ def test_pendulum_reaches_minus_400_within_500k_steps(ray_local):
     assert best >= -400.0, f"best mean return {best:.1f} after {steps} steps"
 
 
-# Measured on the 2-core machine with the preset (50 Hz control) and 500-step (10 s) episodes, seed 0:
-# first reported mean return 563 (standing: the healthy bonus is at most 1 per step and the other terms
-# are costs, except ẋ), 470–590 up to 250k env steps, then 680 at 265k and 704 at 295k. A return above
-# 640 needs forward progress (≥ 0.28 m/s on average over an episode).
-SPIDER_THRESHOLD, SPIDER_BUDGET = 640.0, 330_000
+# Measured on the 2-core machine with the preset (50 Hz control, 32 envs per runner) and 500-step (10 s)
+# episodes, seed 0: first reported mean return 474 (standing: the healthy bonus is at most 1 per step and
+# the other terms are costs, except ẋ), 500–620 up to 290k env steps, then above 640 (forward progress,
+# ≥ 0.28 m/s on average over an episode) at 291k, 309k and 322k in three runs and not yet at 332k in a
+# fourth (the samplers run asynchronously, so runs differ); 640–960 from 400k on. The budget leaves
+# room for the slowest of those runs.
+SPIDER_THRESHOLD, SPIDER_BUDGET = 640.0, 500_000
 
 
 def test_spider_return_rises(ray_local):
-    """Spider-v0 with 500-step episodes: the mean return rises from ~563 above the measured 640."""
+    """Spider-v0 with 500-step episodes: the mean return rises from ~474 above the measured 640."""
     best, steps, first = run("Spider-v0", SPIDER_THRESHOLD, SPIDER_BUDGET, {"env": {"max_episode_steps": 500}})
     assert best >= SPIDER_THRESHOLD, f"best {best:.1f} (first {first:.1f}) after {steps} steps"
