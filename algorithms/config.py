@@ -101,8 +101,10 @@ class VTracePPOConfig(IMPALAConfig):
 
     def __init__(self, algo_class: type | None = None) -> None:
         from algorithms.algorithm import VTracePPO
+        from algorithms.env_runner import VectorEnvRunner
 
         super().__init__(algo_class=algo_class or VTracePPO)
+        self.env_runner_cls = VectorEnvRunner
         for name, value in _NEW_SETTINGS.items():
             setattr(self, name, value)
         self.lambda_ = 1.0
@@ -149,12 +151,13 @@ class VTracePPOConfig(IMPALAConfig):
             if given[name] is not NotProvided:
                 setattr(self, name, given[name])
         if sample_queue is not NotProvided:
+            from algorithms.env_runner import VectorEnvRunner
             from algorithms.redis_env_runner import RedisEnvRunner
 
             if sample_queue != "ray":
                 self.env_runner_cls = RedisEnvRunner
             elif self.env_runner_cls is RedisEnvRunner:
-                self.env_runner_cls = None
+                self.env_runner_cls = VectorEnvRunner
         return self
 
     def validate(self) -> None:

@@ -1,4 +1,5 @@
-"""``RedisEnvRunner``: RLlib's ``SingleAgentEnvRunner`` that pushes what it samples onto the Redis queue.
+"""``RedisEnvRunner``: the ``VectorEnvRunner`` (RLlib's ``SingleAgentEnvRunner``) that pushes what it samples
+onto the Redis queue.
 
 Sampling is unchanged (same env loop, connectors, exploration and metrics); each ``sample()`` call's
 episode chunks become one ``drover.trajectories`` message and ``sample()`` returns no episodes, so
@@ -9,8 +10,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
-
+from algorithms.env_runner import VectorEnvRunner
 from algorithms.redis_queue import RedisSampleQueue
 from algorithms.trajectory_codec import encode_episodes
 
@@ -57,7 +57,7 @@ def queue_from_config(config) -> RedisSampleQueue:
     )
 
 
-class RedisEnvRunner(SingleAgentEnvRunner):
+class RedisEnvRunner(VectorEnvRunner):
     """Env runner whose samples go to ``config.sample_queue`` (a ``redis://`` URL)."""
 
     def __init__(self, *, config, **kwargs) -> None:

@@ -2,10 +2,10 @@
 
 It is a plain Python process: it pulls the newest weights and connector states from the Redis sample
 queue, rebuilds the env, connectors and RLModule the learner uses (from the weights message's
-``experiment`` section), samples with RLlib's ``SingleAgentEnvRunner`` (no Ray cluster is joined) and
-pushes each ``sample()`` call's episode chunks back onto the queue, where the learner trains on them
-alongside the Ray env runners' samples. Weights are re-pulled before each ``sample()`` when a newer
-version is published. Nothing it receives is unpickled (``algorithms.trajectory_codec``).
+``experiment`` section), samples with Drover's ``VectorEnvRunner`` (RLlib's ``SingleAgentEnvRunner``;
+no Ray cluster is joined) and pushes each ``sample()`` call's episode chunks back onto the queue, where
+the learner trains on them alongside the Ray env runners' samples. Weights are re-pulled before each
+``sample()`` when a newer version is published. Nothing it receives is unpickled (``algorithms.trajectory_codec``).
 
     drover train --env Spider-v0 --sample-queue redis://:$REDIS_PASSWORD@127.0.0.1:6379/0
     python -m app.external_actor --sample-queue redis://:$REDIS_PASSWORD@127.0.0.1:6379/0
@@ -53,9 +53,8 @@ def run(
     report_every_s: float = 5.0,
 ) -> dict[str, Any]:
     """Sample until ``max_steps`` env steps (or a signal); returns a summary."""
-    from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
-
     import envs  # noqa: F401  (registers Spider-v0 / Driving-v0)
+    from algorithms.env_runner import VectorEnvRunner
     from algorithms.redis_env_runner import config_from_runner_spec
     from algorithms.redis_queue import RedisSampleQueue
     from algorithms.trajectory_codec import encode_episodes
@@ -78,7 +77,7 @@ def run(
         return {"env_steps": 0, "stopped": stop["signal"]}
 
     spec = message["experiment"]
-    runner = SingleAgentEnvRunner(config=config_from_runner_spec(spec, num_envs))
+    runner = VectorEnvRunner(config=config_from_runner_spec(spec, num_envs))
     runner.set_state(_runner_state(message))
     version = int(message["weights_version"])
     source = f"external:{socket.gethostname()}:{os.getpid()}"
