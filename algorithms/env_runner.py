@@ -8,7 +8,7 @@ things that cost time on every vector step and change nothing are skipped:
   RLlib's runner splits it straight back into one dict per sub-env (``DictInfoToList``), which is what
   its episodes store. ``ListInfoSyncVectorEnv`` keeps the list of per-env dicts as the sub-envs return
   them and ``ListInfos`` hands it over unchanged: ``infos[i]`` is sub-env ``i``'s own info dict.
-  On Spider-v0 (nested reward terms) the round trip is ~13 % of a 32-env vector step. Only for the
+  On Spider-v0 (nested reward terms) ``DictInfoToList`` alone took ~6 % of the runner's time. Only for the
   plain ``SyncVectorEnv`` with next-step autoreset (RLlib's mode, where every step and reset gives
   exactly one info dict per sub-env); other vector envs keep RLlib's wrapper.
 - **Episode callbacks nobody registered.** RLlib builds a keyword dict and dispatches
