@@ -72,6 +72,10 @@ class VTracePPO(IMPALA):
 
     def training_step(self) -> None:
         super().training_step()
+        # RLlib's LearnerGroup drops a batch for the remote learners that already hold
+        # ``max_requests_in_flight_per_learner`` requests (a lifetime count; 0 for the driver's own learner).
+        dropped = self.learner_group.get_stats()["learner_group_ts_dropped_lifetime"]
+        self.metrics.log_value(("learner_group", "num_env_steps_dropped"), dropped, window=1)
         if self._redis is not None:
             self._publish_weights()
 

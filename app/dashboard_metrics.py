@@ -19,7 +19,7 @@ GAUGES: dict[str, tuple[str, str]] = {
     "drover_policy_lag_mean": ("policy_lag_mean", "Mean learner updates between sampling and training a step"),
     "drover_policy_lag_max": ("policy_lag_max", "Largest policy lag in the last train batch"),
     "drover_learner_queue_depth": ("learner_queue_depth", "Batches waiting in the learner's sample queue"),
-    "drover_dropped_steps": ("dropped_steps", "Env steps dropped (queue full or too stale) since the start"),
+    "drover_dropped_steps": ("dropped_steps", "Env steps dropped (queues full, too stale, learners busy)"),
     "drover_rho_clip_fraction": ("rho_clip_fraction", "Fraction of V-trace importance weights clipped at rho-bar"),
     "drover_learner_updates_per_s": ("learner_updates_per_s", "Learner updates (weight versions) per second"),
 }

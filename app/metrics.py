@@ -7,6 +7,15 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 MODULE = "default_policy"
+# Env steps dropped since the start, by where: the learner's drop-oldest queue, steps older than
+# ``max_policy_lag``, batches RLlib's LearnerGroup did not hand to busy remote learners, the Redis
+# list's drop-oldest trim.
+DROPPED_STEPS = (
+    ("learners", "__all_modules__", "num_env_steps_dropped_queue"),
+    ("learners", MODULE, "num_env_steps_dropped_stale"),
+    ("learner_group", "num_env_steps_dropped"),
+    ("sample_queue", "num_env_steps_dropped"),
+)
 
 
 def finite_or_none(x: Any, digits: int = 4) -> float | None:
@@ -93,8 +102,7 @@ class MetricsTracker:
             policy_lag_mean=_get(result, *learner, "policy_lag_mean"),
             policy_lag_max=_get(result, *learner, "policy_lag_max"),
             learner_queue_depth=_get(result, "learners", "__all_modules__", "learner_queue_depth"),
-            dropped_steps=_get(result, "learners", "__all_modules__", "num_env_steps_dropped_queue", default=0.0)
-            + _get(result, *learner, "num_env_steps_dropped_stale", default=0.0),
+            dropped_steps=sum(_get(result, *path, default=0.0) for path in DROPPED_STEPS),
             rho_clip_fraction=_get(result, *learner, "rho_clip_fraction"),
             ppo_clip_fraction=_get(result, *learner, "ppo_clip_fraction"),
             entropy=_get(result, *learner, "entropy"),

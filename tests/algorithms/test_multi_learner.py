@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from app.experiment import Experiment
+from app.metrics import MetricsTracker
 
 pytestmark = pytest.mark.slow
 
@@ -45,6 +46,10 @@ def test_two_learners_stay_identical_and_learn_cartpole(ray_local):
                 assert not differ, f"learners diverged at iteration {result['training_iteration']}: {differ}"
                 checks += 1
         updates = result["learners"]["__all_modules__"]["num_learner_updates"]
+        # The batches RLlib's LearnerGroup dropped for busy learners are reported and in dropped_steps.
+        group_dropped = result["learner_group"]["num_env_steps_dropped"]
+        assert 0 <= group_dropped <= algo.learner_group.get_stats()["learner_group_ts_dropped_lifetime"]
+        assert MetricsTracker().update(result, wall_s=1.0).dropped_steps >= group_dropped
         a, b = _weights(algo)
         assert all(np.array_equal(a[k], b[k]) for k in a)
     finally:
