@@ -14,13 +14,20 @@ things that cost time on every vector step and change nothing are skipped:
 - **Episode callbacks nobody registered.** RLlib builds a keyword dict and dispatches
   ``on_episode_step`` for every sub-env on every step, also when every callback is RLlib's no-op; the
   runner skips a callback only where no callback object overrides it and no callback function is set.
+
+A runner in its own Ray actor process also calls ``gc.freeze()`` once set up: the ~450k objects the
+imports and set-up made (torch, Ray, MuJoCo) leave the collector's generations, so a full collection
+scans only what sampling made (Spider-v0, 32 envs, measured alone: full collections 1.5 % of the
+runner's time before, 0.3 % after).
 """
 
 from __future__ import annotations
 
+import gc
 from typing import Any
 
 import numpy as np
+import ray
 from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorWrapper
 from gymnasium.wrappers.vector import DictInfoToList
 from ray.rllib.callbacks.callbacks import RLlibCallback
@@ -56,8 +63,18 @@ class ListInfos(VectorWrapper):
         return obs, self._infos(infos)
 
 
+def in_ray_actor() -> bool:
+    """Whether this code runs inside a Ray actor (a process of its own), not in a driver."""
+    return ray.is_initialized() and ray.get_runtime_context().get_actor_id() is not None
+
+
 class VectorEnvRunner(SingleAgentEnvRunner):
     """``SingleAgentEnvRunner`` with per-env infos kept as lists and unregistered callbacks skipped."""
+
+    def __init__(self, *, config, **kwargs) -> None:
+        super().__init__(config=config, **kwargs)
+        if in_ray_actor():
+            gc.freeze()
 
     def make_env(self) -> None:
         super().make_env()

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import gc
+
 import gymnasium as gym
 import numpy as np
 import pytest
+import ray
 from gymnasium.wrappers.vector import DictInfoToList
 from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.env import single_agent_env_runner
@@ -123,3 +126,16 @@ def test_other_vector_envs_keep_rllib_info_wrapper():
         assert sum(len(e) for e in runner.sample(num_timesteps=20, random_actions=False)) >= 20
     finally:
         runner.stop()
+
+
+def test_a_runner_in_its_own_actor_freezes_its_set_up_objects(ray_local):
+    config = _config("CartPole-v1")
+    frozen_here = gc.get_freeze_count()
+    VectorEnvRunner(config=config, worker_index=1).stop()
+    assert gc.get_freeze_count() == frozen_here  # not in a driver (or this test process)
+    actor = ray.remote(num_cpus=0)(VectorEnvRunner).remote(config=config, worker_index=1)
+    try:
+        assert ray.get(actor.apply.remote(lambda runner: gc.get_freeze_count())) > 10_000
+        assert ray.get(actor.apply.remote(lambda runner: len(runner.sample(random_actions=False)))) > 0
+    finally:
+        ray.kill(actor)
