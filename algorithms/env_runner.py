@@ -73,7 +73,7 @@ class VectorEnvRunner(SingleAgentEnvRunner):
 
     def __init__(self, *, config, **kwargs) -> None:
         super().__init__(config=config, **kwargs)
-        if in_ray_actor():
+        if self.worker_index and in_ray_actor():  # a remote runner (index ≥ 1), not the algorithm's local one
             gc.freeze()
 
     def make_env(self) -> None:
