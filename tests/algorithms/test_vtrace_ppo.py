@@ -87,7 +87,8 @@ def test_driver_blocks_when_no_sample_is_ready(ray_local):
 def test_runners_do_not_wait_for_a_slow_learner(ray_local, monkeypatch):
     """With the learner slowed to one 256-step update per 2 s the runners still sample at their own pace
     (thousands of steps/s): the learner's queue drops the oldest batches instead of the driver waiting
-    for the learner thread (then sampling is paced at ~128 steps/s, < 2,000 steps in 15 iterations)."""
+    for the learner thread (then sampling is paced by the learner: 3,357 steps in 15 iterations when
+    measured with that wait)."""
     from algorithms.learner import VTracePPOTorchLearner
 
     compute_loss = VTracePPOTorchLearner.compute_loss_for_module
