@@ -100,7 +100,10 @@ def test_search_is_interrupted_then_resumed_and_reports_the_best(tmp_path):
 def test_pbt_search_runs_and_perturbs(tmp_path):
     out = tmp_path / "pbt"
     args = ["--env", "CartPole-v1", "--scheduler", "pbt", "--num-samples", "2", "--max-concurrent", "2",
-            "--search", "lr=loguniform:1e-4:1e-3", "--stop-timesteps", "8000", "--output", str(out), *TINY]  # fmt: skip
+            "--search", "lr=loguniform:1e-4:1e-3", "--stop-timesteps", "24000", "--output", str(out),
+            *TINY]  # fmt: skip
+    # PBT exploits only while both trials run; with 8000 steps the faster env runner finished a trial in
+    # ~6 iterations and one run in two had no perturbation, so the trials are longer.
     proc = _tune(args)
     log = _finish(proc, 400)
     assert proc.returncode == 0, log[-3000:]
