@@ -49,17 +49,16 @@ def push_batch(rs: RunningStat, x: np.ndarray, moments: tuple[int, np.ndarray, n
 class BatchMeanStdFilter(MeanStdFilter):
     """Running mean/std observation normalisation, one batched update per env step."""
 
-    def __call__(self, *, rl_module, batch: dict[str, Any], episodes: list, explore=None, persistent_data=None,
-                 **kwargs) -> Any:  # fmt: skip
+    def single_filter(self) -> Any:
+        """The one ``MeanStdFilter`` of a single-agent, flat-Box observation space, else ``None``."""
         if self._filters is None:
             self._init_new_filters()
-        sa_episodes = list(self.single_agent_episode_iterator(episodes))
-        filters = {id(self._filters[e.agent_id]) for e in sa_episodes}
-        filt = self._filters[sa_episodes[0].agent_id] if sa_episodes else None
-        if filt is None or len(filters) > 1 or filt.no_preprocessor or filt.shape is None:
-            return super().__call__(rl_module=rl_module, batch=batch, episodes=episodes, explore=explore,
-                                    persistent_data=persistent_data, **kwargs)  # fmt: skip
-        obs = np.stack([np.asarray(e.get_observations(indices=-1)) for e in sa_episodes])
+        filt = next(iter(self._filters.values())) if len(self._filters) == 1 else None
+        return None if filt is None or filt.no_preprocessor or filt.shape is None else filt
+
+    def normalize_batch(self, filt: Any, obs: np.ndarray) -> np.ndarray:
+        """Push the rows of ``obs`` ([B, *shape], one newest observation per episode) into ``filt``'s
+        statistics (when this filter updates them), then ``clip((x − μ) / (σ + ε), −c, c)`` per row."""
         dtype = obs.dtype
         if self._update_stats and len(obs):
             moments = batch_moments(obs)
@@ -72,7 +71,20 @@ class BatchMeanStdFilter(MeanStdFilter):
             x = x / (filt.running_stats.std + SMALL_NUMBER)
         if filt.clip:
             x = np.clip(x, -filt.clip, filt.clip)
-        x = x.astype(dtype)
+        return x.astype(dtype)
+
+    def __call__(self, *, rl_module, batch: dict[str, Any], episodes: list, explore=None, persistent_data=None,
+                 **kwargs) -> Any:  # fmt: skip
+        if self._filters is None:
+            self._init_new_filters()
+        sa_episodes = list(self.single_agent_episode_iterator(episodes))
+        filters = {id(self._filters[e.agent_id]) for e in sa_episodes}
+        filt = self._filters[sa_episodes[0].agent_id] if sa_episodes else None
+        if filt is None or len(filters) > 1 or filt.no_preprocessor or filt.shape is None:
+            return super().__call__(rl_module=rl_module, batch=batch, episodes=episodes, explore=explore,
+                                    persistent_data=persistent_data, **kwargs)  # fmt: skip
+        obs = np.stack([np.asarray(e.get_observations(indices=-1)) for e in sa_episodes])
+        x = self.normalize_batch(filt, obs)
         for e, row in zip(sa_episodes, x, strict=True):
             e.set_observations(at_indices=-1, new_data=row)
             if e.observation_space is not self.observation_space:

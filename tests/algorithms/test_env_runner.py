@@ -10,6 +10,7 @@ import pytest
 import ray
 from gymnasium.wrappers.vector import DictInfoToList
 from ray.rllib.callbacks.callbacks import RLlibCallback
+from ray.rllib.connectors.env_to_module import MeanStdFilter
 from ray.rllib.env import single_agent_env_runner
 from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 
@@ -69,16 +70,19 @@ def test_is_the_default_runner():
 def test_same_episodes_as_single_agent_env_runner(env):
     import envs  # noqa: F401  (registers Spider-v0)
 
-    sampled = {}
+    sampled, filters = {}, {}
     for cls in (VectorEnvRunner, SingleAgentEnvRunner):
         runner = cls(config=_config(env), worker_index=1)
         assert isinstance(runner.env, ListInfos if cls is VectorEnvRunner else DictInfoToList)
         sampled[cls] = [e for _ in range(3) for e in runner.sample(random_actions=False)]
+        filters[cls] = runner._env_to_module.get_state()
         runner.stop()
     fast, stock = sampled[VectorEnvRunner], sampled[SingleAgentEnvRunner]
+    np.testing.assert_equal(filters[VectorEnvRunner], filters[SingleAgentEnvRunner])  # observation statistics
     assert len(fast) == len(stock) and (env is not InfoEnv or any(e.is_terminated for e in fast))
     for f, s in zip(fast, stock, strict=True):
         assert (len(f), f.is_terminated, f.is_truncated) == (len(s), s.is_terminated, s.is_truncated)
+        assert f.observation_space == s.observation_space
         fs, ss = f.get_state(), s.get_state()
         for key in ("observations", "actions", "rewards", "extra_model_outputs"):
             np.testing.assert_equal(fs[key], ss[key], err_msg=key)
@@ -86,6 +90,33 @@ def test_same_episodes_as_single_agent_env_runner(env):
         assert len(f_infos) == len(s_infos) and all(map(_infos_equal, f_infos, s_infos))
     last_infos = [e.get_infos(-1) for e in fast if e.is_terminated]
     assert all(info["fell"] is True for info in last_infos)
+
+
+def test_batched_sampling_replaces_rllibs_loop(monkeypatch):
+    """With the batched env-to-module pipeline ``sample()`` does not go through RLlib's ``_sample``
+    (which the test above compares it with); random actions and whole episodes still do."""
+    runner = VectorEnvRunner(config=_config(), worker_index=1)
+    assert runner._batched_env_to_module()[0]
+    rllib_calls = []
+    real = SingleAgentEnvRunner._sample
+    monkeypatch.setattr(SingleAgentEnvRunner, "_sample", lambda self, **kw: rllib_calls.append(kw) or real(self, **kw))
+    try:
+        assert sum(len(e) for e in runner.sample(random_actions=False)) == 100 and not rllib_calls
+        runner.sample(num_episodes=2, random_actions=False)  # resets the envs, and so does the next call
+        runner.sample(random_actions=True)
+        assert [(c["num_episodes"], c["random_actions"]) for c in rllib_calls] == [(2, False), (None, True)]
+    finally:
+        runner.stop()
+
+
+def test_other_env_to_module_pipelines_keep_rllibs_loop():
+    config = _config().env_runners(env_to_module_connector=lambda env, spaces=None, device=None: MeanStdFilter())
+    runner = VectorEnvRunner(config=config.training(normalize_observations=False), worker_index=1)
+    try:
+        assert not runner._batched_env_to_module()[0]
+        assert sum(len(e) for e in runner.sample(num_timesteps=20, random_actions=False)) >= 20
+    finally:
+        runner.stop()
 
 
 class _CountingCallback(RLlibCallback):
