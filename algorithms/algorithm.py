@@ -66,8 +66,8 @@ class VTracePPO(IMPALA):
         log(("sample_queue", "num_env_steps_received_external"), external, reduce="lifetime_sum")
         log(("sample_queue", "num_messages_rejected"), sum(self._redis.rejected.values()) - rejected_before,
             reduce="lifetime_sum")  # fmt: skip
-        log(("sample_queue", "depth"), self._redis.depth(), window=1)
-        log(("sample_queue", "num_env_steps_dropped"), self._redis.dropped_steps(), window=1)
+        log(("sample_queue", "depth"), self._redis.depth_at_last_pop, window=1)
+        log(("sample_queue", "num_env_steps_dropped"), self._redis.dropped_steps_at_last_pop, window=1)
         return refs, states, runner_metrics, indices
 
     def training_step(self) -> None:

@@ -41,11 +41,11 @@ if dropped > 0 then redis.call('INCRBY', KEYS[3], dropped) end
 return dropped
 """
 
+# Pops up to ARGV[1] messages and, in the same round trip, reads the list's depth and the dropped count.
 _POP = """
 local items = redis.call('LPOP', KEYS[1], ARGV[1])
-if not items then return {} end
-redis.call('LPOP', KEYS[2], #items)
-return items
+if items then redis.call('LPOP', KEYS[2], #items) else items = {} end
+return {items, redis.call('LLEN', KEYS[1]), tonumber(redis.call('GET', KEYS[3]) or '0')}
 """
 
 
@@ -96,6 +96,9 @@ class RedisSampleQueue:
                                                             "weights")}  # fmt: skip
         self.rejected: Counter[str] = Counter()
         self.reconnects = 0
+        # The list's depth and the dropped-steps counter as the last pop saw them.
+        self.depth_at_last_pop = 0
+        self.dropped_steps_at_last_pop = 0
         self._redis = redis.Redis.from_url(url, socket_timeout=10, socket_connect_timeout=5)
         self._push = self._redis.register_script(_PUSH)
         self._pop = self._redis.register_script(_POP)
@@ -128,8 +131,12 @@ class RedisSampleQueue:
         return int(self._call(lambda: self._push(keys=keys, args=[payload, int(num_steps), self.max_len])))
 
     def pop_payloads(self, max_messages: int) -> list[bytes]:
-        keys = [self.keys["trajectories"], self.keys["trajectory_steps"]]
-        return list(self._call(lambda: self._pop(keys=keys, args=[int(max_messages)])))
+        """Up to ``max_messages`` raw messages, oldest first; also updates ``depth_at_last_pop`` and
+        ``dropped_steps_at_last_pop`` (one round trip for the three)."""
+        keys = [self.keys["trajectories"], self.keys["trajectory_steps"], self.keys["dropped_steps"]]
+        items, depth, dropped = self._call(lambda: self._pop(keys=keys, args=[int(max_messages)]))
+        self.depth_at_last_pop, self.dropped_steps_at_last_pop = int(depth), int(dropped)
+        return list(items)
 
     def pop_episodes(self, max_messages: int) -> list[tuple[dict[str, Any], list]]:
         """Up to ``max_messages`` decoded messages ``(header, episodes)``, oldest first; bad ones are

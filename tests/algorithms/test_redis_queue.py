@@ -46,7 +46,9 @@ def test_fifo_bounded_drop_oldest_counted(server):
     assert queue.depth() == 3 and queue.dropped_steps() == 21
     popped = queue.pop_episodes(max_messages=2)
     assert [h["weights_version"] for h, _ in popped] == [2, 3]
+    assert (queue.depth_at_last_pop, queue.dropped_steps_at_last_pop) == (1, 21)  # read in the same round trip
     assert [h["weights_version"] for h, _ in queue.pop_episodes(10)] == [4] and queue.pop_episodes(10) == []
+    assert (queue.depth_at_last_pop, queue.dropped_steps_at_last_pop) == (0, 21)
 
 
 def test_bad_messages_are_counted_and_skipped(server):
