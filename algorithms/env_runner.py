@@ -181,14 +181,14 @@ class VectorEnvRunner(SingleAgentEnvRunner):
             actions = list(actions) if isinstance(actions, np.ndarray) else unbatch(actions)
             extra = {k: list(v) if isinstance(v, np.ndarray) else [v[i] for i in range(self.num_envs)]
                      for k, v in to_env.items()}  # fmt: skip
-            started = []
+            started: set[int] = set()
             for i in range(self.num_envs):
                 episode = episodes[i]
                 if not episode.is_reset:  # sub-env i was reset by this step (next-step autoreset)
                     episode.add_env_reset(observation=observations[i], infos=infos[i])
                     if obs_space is not None:
                         episode.observation_space = obs_space
-                    started.append(i)
+                    started.add(i)
                     continue
                 ts += 1
                 outputs = {k: v[i] for k, v in extra.items()}

@@ -75,12 +75,9 @@ class BatchMeanStdFilter(MeanStdFilter):
 
     def __call__(self, *, rl_module, batch: dict[str, Any], episodes: list, explore=None, persistent_data=None,
                  **kwargs) -> Any:  # fmt: skip
-        if self._filters is None:
-            self._init_new_filters()
+        filt = self.single_filter()  # several agents' filters, or structured spaces: RLlib's path
         sa_episodes = list(self.single_agent_episode_iterator(episodes))
-        filters = {id(self._filters[e.agent_id]) for e in sa_episodes}
-        filt = self._filters[sa_episodes[0].agent_id] if sa_episodes else None
-        if filt is None or len(filters) > 1 or filt.no_preprocessor or filt.shape is None:
+        if filt is None or not sa_episodes:
             return super().__call__(rl_module=rl_module, batch=batch, episodes=episodes, explore=explore,
                                     persistent_data=persistent_data, **kwargs)  # fmt: skip
         obs = np.stack([np.asarray(e.get_observations(indices=-1)) for e in sa_episodes])
