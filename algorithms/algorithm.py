@@ -31,6 +31,7 @@ from ray.rllib.core import (
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 
 from algorithms.config import VTracePPOConfig
+from algorithms.learner import InProcessEpisodes
 from algorithms.redis_env_runner import queue_from_config, runner_spec
 from algorithms.trajectory_codec import encode_weights
 
@@ -57,7 +58,9 @@ class VTracePPO(IMPALA):
         max_messages = 2 * max(1, self.config.total_train_batch_size // message_steps)
         rejected_before = sum(self._redis.rejected.values())
         messages = self._redis.pop_episodes(max_messages)
-        refs = [ray.put(episodes) for _, episodes in messages]
+        # The driver's own learner takes the decoded episodes by reference; remote learners get refs.
+        local = self.config.num_learners == 0 and self.config.num_aggregator_actors_per_learner == 0
+        refs = [InProcessEpisodes(episodes) if local else ray.put(episodes) for _, episodes in messages]
         steps = sum(len(e) for _, episodes in messages for e in episodes)
         external = sum(len(e) for header, episodes in messages if not str(header["source"]).startswith("env_runner")
                        for e in episodes)  # fmt: skip

@@ -18,6 +18,7 @@ from __future__ import annotations
 import threading
 from typing import Any
 
+import ray
 import torch
 from ray.rllib.algorithms.impala import impala_learner
 from ray.rllib.algorithms.impala.torch.impala_torch_learner import IMPALATorchLearner
@@ -34,6 +35,12 @@ from algorithms.vtrace import vtrace
 PROX_LOGP = "prox_logp"
 POLICY_LAG = "policy_lag"
 FRESH = "fresh"
+
+
+class InProcessEpisodes(list):
+    """Episodes that the driver hands to its own learner (``num_learners=0``) where IMPALA's loop expects
+    an ``ObjectRef``: the loop passes them through as they are and ``update`` takes them by reference, where
+    a ref would cost a ``ray.put`` (serialise into the object store) and a ``ray.get`` in the same process."""
 
 
 class _ResultsReady(threading.Event):
@@ -77,6 +84,15 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
             if self._num_updates >= impala_learner.BATCHES_PER_AGGREGATION:
                 self._num_updates = 0
                 self._agg_event.set()
+
+    def update(self, training_data, **kwargs):
+        refs = training_data.episodes_refs
+        if refs and any(isinstance(r, InProcessEpisodes) for r in refs):  # resolve them as ``solve_refs`` would
+            fetched = iter(ray.get([r for r in refs if not isinstance(r, InProcessEpisodes)]))
+            lists = [r if isinstance(r, InProcessEpisodes) else next(fetched) for r in refs]
+            training_data.episodes = [episode for episodes in lists for episode in episodes]
+            training_data.episodes_refs = None
+        return super().update(training_data, **kwargs)
 
     # --- per batch, before the passes -----------------------------------------------------------
     def _create_iterator_if_necessary(self, *, training_data, **kwargs):

@@ -19,6 +19,7 @@ raises :class:`CodecError` whose ``reason`` names the rejection counter it belon
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import msgpack
@@ -66,7 +67,7 @@ def _ext_hook(code: int, data: bytes) -> Any:
         raise CodecError("malformed", f"array dtype {dtype_str!r} not allowed")
     if not all(isinstance(n, int) and n >= 0 for n in shape):
         raise CodecError("malformed", f"bad array shape {shape!r}")
-    if int(np.prod(shape, dtype=np.int64)) * dtype.itemsize != len(buffer):
+    if math.prod(shape) * dtype.itemsize != len(buffer):
         raise CodecError("malformed", f"array buffer of {len(buffer)} bytes does not match {dtype_str}{shape}")
     return np.frombuffer(buffer, dtype=dtype).reshape(shape).copy()
 

@@ -3,6 +3,7 @@ ceiling, on CartPole-v1, Spider-v0 and Driving-v0.
 
     python bench/throughput.py            # 30 s windows
     python bench/throughput.py --quick    # 3 s windows, the whole script in under 4 minutes
+    python bench/throughput.py --repeats 3   # every system 3 times, interleaved; the median run is reported
 
 Every system uses the env's preset (``app/presets.py``): the same env config, number of env runners
 (``--num-env-runners``, default 1), envs per runner, rollout length, train batch size and 128-128 (or
@@ -20,7 +21,9 @@ seconds measures:
 on Driving-v0 a 3 s window can end before the first 2048-step batch is trained (trained steps/s 0).
 
 Writes ``bench/results/throughput.json`` (``{"results": [...], "machine": {...}}``) and prints a
-markdown table. The Redis back-end needs ``redis-server`` on PATH (started on a free loopback port
+markdown table. With ``--repeats N`` the systems of an env take turns N times (so that the VM's drift
+spreads over all of them) and each row is the run with the median env steps/s, with every run's figure
+under ``env_steps_per_s_runs``. The Redis back-end needs ``redis-server`` on PATH (started on a free loopback port
 with a random password and stopped at the end).
 """
 
@@ -35,6 +38,7 @@ import platform
 import secrets
 import shutil
 import socket
+import statistics
 import subprocess
 import time
 from pathlib import Path
@@ -200,21 +204,30 @@ def main() -> None:
     parser.add_argument("--num-envs-per-runner", type=int, help="override the presets' envs per runner")
     parser.add_argument("--window-s", type=float)
     parser.add_argument("--warmup-s", type=float)
+    parser.add_argument("--repeats", type=int, default=1, help="runs per system, interleaved; reports the median")
     parser.add_argument("--output", type=Path, default=RESULTS / "throughput.json")
     args = parser.parse_args()
+    if args.repeats < 1:
+        parser.error(f"--repeats {args.repeats}; allowed values: an int >= 1")
     window = args.window_s or (3.0 if args.quick else 30.0)
     warmup = args.warmup_s if args.warmup_s is not None else (0.0 if args.quick else 10.0)
 
     start = time.perf_counter()
     import envs  # noqa: F401  (before forking the ceiling processes)
 
-    results = []
+    runs: dict[tuple[str, str], list[dict[str, Any]]] = {}
+
+    def measure(env_name: str, system: str, redis_url: str | None = None) -> None:
+        row = {"env": env_name, "system": system,
+               **run_system(system, env_name, args.num_env_runners, args.num_envs_per_runner, warmup, window,
+                            redis_url, quick=args.quick)}  # fmt: skip
+        runs.setdefault((env_name, system), []).append(row)
+        print(json.dumps(row), flush=True)
+
     if "ceiling" in args.systems:  # first, in plain forked processes, before Ray and torch threads exist
         for env_name in args.envs:
-            results.append({"env": env_name, "system": "ceiling",
-                            **run_system("ceiling", env_name, args.num_env_runners, args.num_envs_per_runner, warmup,
-                                         window, None)})  # fmt: skip
-            print(json.dumps(results[-1]), flush=True)
+            for _ in range(args.repeats):
+                measure(env_name, "ceiling")
 
     import ray
 
@@ -223,25 +236,33 @@ def main() -> None:
     redis_proc, redis_url = _redis_server() if "drover-redis" in args.systems else (None, None)
     try:
         for env_name in args.envs:
-            for system in (s for s in args.systems if s != "ceiling"):
-                row = {"env": env_name, "system": system,
-                       **run_system(system, env_name, args.num_env_runners, args.num_envs_per_runner, warmup, window,
-                                    redis_url, quick=args.quick)}  # fmt: skip
-                results.append(row)
-                print(json.dumps(row), flush=True)
-        results.sort(key=lambda r: (args.envs.index(r["env"]), SYSTEMS.index(r["system"])))
+            for _ in range(args.repeats):  # interleaved, so that the VM's drift spreads over every system
+                for system in (s for s in args.systems if s != "ceiling"):
+                    measure(env_name, system, redis_url)
     finally:
         ray.shutdown()
         if redis_proc is not None:
             redis_proc.terminate()
             redis_proc.wait(timeout=10)
+    results = [median_run(rows) for rows in runs.values()]
+    results.sort(key=lambda r: (args.envs.index(r["env"]), SYSTEMS.index(r["system"])))
     machine = {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
                "ray": ray.__version__, "num_env_runners": args.num_env_runners, "window_s": window,
-               "num_envs_per_runner": args.num_envs_per_runner or "preset",
-               "warmup_s": warmup, "quick": args.quick, "wall_s": round(time.perf_counter() - start, 1)}  # fmt: skip
+               "num_envs_per_runner": args.num_envs_per_runner or "preset", "warmup_s": warmup, "quick": args.quick,
+               "repeats": args.repeats, "wall_s": round(time.perf_counter() - start, 1)}  # fmt: skip
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps({"results": results, "machine": machine}, indent=2))
     print(markdown_table(results))
+
+
+def median_run(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The run with the median env steps/s (the lower of the middle two for an even count), with every
+    run's env steps/s under ``env_steps_per_s_runs`` when there were several."""
+    median = statistics.median_low(r["env_steps_per_s"] for r in rows)
+    row = dict(next(r for r in rows if r["env_steps_per_s"] == median))
+    if len(rows) > 1:
+        row["env_steps_per_s_runs"] = [r["env_steps_per_s"] for r in rows]
+    return row
 
 
 def markdown_table(results: list[dict[str, Any]]) -> str:

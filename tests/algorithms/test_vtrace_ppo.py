@@ -197,3 +197,36 @@ def test_kl_penalty_coefficient_adapts(ray_local):
         assert learner(result)["kl_coeff"] > 0.2  # measured KL far above the tiny target: β grows
     finally:
         algo.stop()
+
+
+@pytest.mark.parametrize("num_learners", [0, 1])
+def test_redis_samples_reach_the_drivers_learner_by_reference_and_remote_learners_by_ref(
+    ray_local, monkeypatch, num_learners
+):
+    import ray
+
+    from algorithms.algorithm import VTracePPO
+    from algorithms.learner import InProcessEpisodes
+    from tests.redis_server import RedisServer
+
+    handed = []
+    sample = VTracePPO._sample_and_get_connector_states
+
+    def spy(self):
+        out = sample(self)
+        handed.extend(InProcessEpisodes if isinstance(r, InProcessEpisodes) else type(r) for r in out[0])
+        return out
+
+    monkeypatch.setattr(VTracePPO, "_sample_and_get_connector_states", spy)
+    with RedisServer() as server:
+        config = small_config(sample_queue=server.url, redis_key_prefix=f"learners-{num_learners}")
+        algo = config.learners(num_learners=num_learners).build_algo()
+        try:
+            result = train_until(algo, lambda r: r.get("learners", {}).get("__all_modules__", {}).get(
+                "num_learner_updates", 0) >= 3)  # fmt: skip
+        finally:
+            algo.stop()
+    assert result["learners"]["__all_modules__"]["num_learner_updates"] >= 3
+    assert result["sample_queue"]["num_env_steps_received"] > 0
+    assert handed and set(handed) == {InProcessEpisodes if num_learners == 0 else ray.ObjectRef}
+    assert np.isfinite(learner(result)["policy_loss"])
