@@ -11,7 +11,8 @@ Sample queue back-ends (``sample_queue``):
 - ``redis://...``: runners (``RedisEnvRunner``) push their samples onto a bounded Redis list, where
   external actors (``app/external_actor.py``) push theirs too; the algorithm pops whatever is there
   each training step, decodes it (``algorithms.trajectory_codec``) and hands it to the same learner
-  path. The newest weights and connector states are published to Redis for the external actors.
+  path: to the driver's own learner by reference (``InProcessEpisodes``), to remote learners as object
+  refs. The newest weights and connector states are published to Redis for the external actors.
 """
 
 from __future__ import annotations

@@ -18,13 +18,13 @@ from __future__ import annotations
 import threading
 from typing import Any
 
-import ray
 import torch
 from ray.rllib.algorithms.impala import impala_learner
 from ray.rllib.algorithms.impala.torch.impala_torch_learner import IMPALATorchLearner
 from ray.rllib.algorithms.impala.torch.vtrace_torch_v2 import make_time_major
 from ray.rllib.core import ALL_MODULES
 from ray.rllib.core.columns import Columns
+from ray.rllib.core.learner.training_data import TrainingData
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 
 from algorithms.losses import adapt_kl_coeff, clipped_surrogate_loss, masked_mean, normalize_advantages, value_loss
@@ -85,12 +85,15 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
                 self._num_updates = 0
                 self._agg_event.set()
 
-    def update(self, training_data, **kwargs):
+    def update(self, training_data: TrainingData, **kwargs):
         refs = training_data.episodes_refs
-        if refs and any(isinstance(r, InProcessEpisodes) for r in refs):  # resolve them as ``solve_refs`` would
-            fetched = iter(ray.get([r for r in refs if not isinstance(r, InProcessEpisodes)]))
-            lists = [r if isinstance(r, InProcessEpisodes) else next(fetched) for r in refs]
-            training_data.episodes = [episode for episodes in lists for episode in episodes]
+        if refs and any(isinstance(r, InProcessEpisodes) for r in refs):
+            # The in-process lists as they are; any real refs resolved by RLlib's own ``solve_refs``.
+            fetched = TrainingData(episodes_refs=[r for r in refs if not isinstance(r, InProcessEpisodes)])
+            if fetched.episodes_refs:
+                fetched.solve_refs()
+            in_process = [episode for r in refs if isinstance(r, InProcessEpisodes) for episode in r]
+            training_data.episodes = in_process + (fetched.episodes or [])
             training_data.episodes_refs = None
         return super().update(training_data, **kwargs)
 
