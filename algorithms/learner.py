@@ -215,11 +215,25 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
                 self._kl_coeff[mid] = adapt_kl_coeff(self._kl_coeff.get(mid, cfg.kl_coeff), float(self._last_kl[mid]),
                                                      cfg.kl_target)  # fmt: skip
 
+    # --- state, read or set while the learner thread trains ----------------------------------------
+    def _update(self, batch: dict[str, Any]) -> Any:
+        """One minibatch step (forward, backward, optimizer step) under IMPALA's model lock, so that a
+        ``set_state`` from another thread (a restore into a running algorithm, a PBT exploit) waits for
+        it: parameters changed in place under autograd kill the learner thread, and training stops."""
+        with self._model_io_lock:
+            return super()._update(batch)
+
     def get_state(self, *args, **kwargs) -> dict[str, Any]:
-        state = super().get_state(*args, **kwargs)
+        with self._model_io_lock:  # re-entrant: the learner thread takes it too, around its own get_state
+            state = super().get_state(*args, **kwargs)
         state["kl_coeff"] = dict(self._kl_coeff)
         return state
 
     def set_state(self, state: dict[str, Any]) -> None:
-        super().set_state(state)
+        with self._model_io_lock:
+            super().set_state(state)
         self._kl_coeff.update(state.get("kl_coeff", {}))
+
+    def restore_from_path(self, *args, **kwargs) -> None:
+        with self._model_io_lock:  # RLlib restores the RLModule by its own restore_from_path, not set_state
+            super().restore_from_path(*args, **kwargs)

@@ -23,8 +23,8 @@ on Driving-v0 a 3 s window can end before the first 2048-step batch is trained (
 Writes ``bench/results/throughput.json`` (``{"results": [...], "machine": {...}}``) and prints a
 markdown table. With ``--repeats N`` the systems of an env take turns N times (so that the VM's drift
 spreads over all of them) and each row is the run with the median env steps/s, with every run's figure
-under ``env_steps_per_s_runs``. The Redis back-end needs ``redis-server`` on PATH (started on a free loopback port
-with a random password and stopped at the end).
+under ``env_steps_per_s_runs``. The Redis back-end needs ``redis-server`` on PATH (started on a free
+loopback port with a random password and stopped at the end).
 """
 
 from __future__ import annotations

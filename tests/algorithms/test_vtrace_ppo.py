@@ -1,4 +1,5 @@
-"""VTracePPO on a local Ray: data flow, policy lag, idle driver, observation filter restore, Tune."""
+"""VTracePPO on a local Ray: data flow, policy lag, idle driver, observation filter restore, Tune, the
+Redis queue's hand-off to local and remote learners."""
 
 from __future__ import annotations
 
@@ -110,6 +111,10 @@ def test_runners_do_not_wait_for_a_slow_learner(ray_local, monkeypatch):
         algo.stop()
 
 
+def _updates(result) -> int:
+    return result.get("learners", {}).get("__all_modules__", {}).get("num_learner_updates", 0)
+
+
 def _filter_stats(state):
     (filt,) = (v for k, v in state["env_to_module_connector"].items() if "MeanStdFilter" in k)
     (agent,) = filt.values()
@@ -142,6 +147,9 @@ def test_observation_filter_is_restored_into_remote_runners(ray_local, tmp_path,
     else:  # a live algorithm whose runners have statistics of their own
         restored = config.build_algo()
         train_until(restored, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 3000)
+        for _ in range(3):  # while its learner thread trains (a restore under autograd used to kill it)
+            restored.restore_from_path(checkpoint)
+            restored.train()
         restored.restore_from_path(checkpoint)
     try:
         assert _remote_filter_stats(restored) == [expected, expected]
@@ -150,7 +158,10 @@ def test_observation_filter_is_restored_into_remote_runners(ray_local, tmp_path,
             import ray
 
             assert _filter_stats(ray.get(server.pull.remote())) == expected
-        restored.train()  # and training goes on from it
+        before = _updates(restored.train())
+        after = _updates(train_until(restored, lambda r: _updates(r) > before, max_iters=20))
+        assert after > before  # and training goes on from it
+        assert restored.learner_group._learner._learner_thread.is_alive()
     finally:
         restored.stop()
 

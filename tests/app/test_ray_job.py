@@ -41,7 +41,9 @@ def test_job_submit_trains_and_exports_metrics(tmp_path):
         submit = [
             ray_cli, "job", "submit", "--no-wait", "--address", head.dashboard_url, "--submission-id", job_id,
             "--working-dir", ".", "--runtime-env", str(RUNTIME_ENV), "--",
-            "python", "-m", "app", "train", "--env", "CartPole-v1", "--stop-timesteps", "12000",
+            # A time budget, not a step budget: the job must outlive a few of Ray's metric exports (every
+            # 10 s); 12k steps took 4 s of training on a fast VM, one export at best.
+            "python", "-m", "app", "train", "--env", "CartPole-v1", "--stop-time-s", "25",
             "--output", str(out), "--name", name, "--checkpoint-every", "0",
             "--set", "model.actor_hiddens=[16]", "model.critic_hiddens=[16]",
         ]  # fmt: skip
