@@ -218,8 +218,8 @@ class VTracePPOTorchLearner(IMPALATorchLearner):
     # --- state, read or set while the learner thread trains ----------------------------------------
     def _update(self, batch: dict[str, Any]) -> Any:
         """One minibatch step (forward, backward, optimizer step) under IMPALA's model lock, so that a
-        ``set_state`` from another thread (a restore into a running algorithm, a PBT exploit) waits for
-        it: parameters changed in place under autograd kill the learner thread, and training stops."""
+        ``set_state`` from another thread (a restore into a running algorithm) waits for it: parameters
+        changed in place under autograd kill the learner thread, and training stops."""
         with self._model_io_lock:
             return super()._update(batch)
 
