@@ -233,11 +233,10 @@ def test_redis_samples_reach_the_drivers_learner_by_reference_and_remote_learner
         config = small_config(sample_queue=server.url, redis_key_prefix=f"learners-{num_learners}")
         algo = config.learners(num_learners=num_learners).build_algo()
         try:
-            result = train_until(algo, lambda r: r.get("learners", {}).get("__all_modules__", {}).get(
-                "num_learner_updates", 0) >= 3)  # fmt: skip
+            result = train_until(algo, lambda r: _updates(r) >= 3)
         finally:
             algo.stop()
-    assert result["learners"]["__all_modules__"]["num_learner_updates"] >= 3
+    assert _updates(result) >= 3
     assert result["sample_queue"]["num_env_steps_received"] > 0
     assert handed and set(handed) == {InProcessEpisodes if num_learners == 0 else ray.ObjectRef}
     assert np.isfinite(learner(result)["policy_loss"])
