@@ -60,17 +60,33 @@ def _add_experiment_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--preset", default="default", help="preset name (see app/presets.py)")
     p.add_argument("--num-env-runners", type=_number("--num-env-runners", int, 1), default=1)
     p.add_argument("--num-envs-per-runner", type=_number("--num-envs-per-runner", int, 1))
-    p.add_argument("--num-learners", type=_number("--num-learners", int, 0), default=0,
-                   help="0: one learner in the driver process; N: N remote learners (DDP)")  # fmt: skip
-    p.add_argument("--placement", choices=PLACEMENTS, default="any",
-                   help="any: wherever CPUs are free; resources: runners/learners need drover_env_runner/"
-                   "drover_learner node resources (see cluster.yaml)")  # fmt: skip
-    p.add_argument("--sample-queue", default="ray", metavar="ray|redis://:PASSWORD@HOST:PORT/DB",
-                   help="where samples travel: Ray's object store (default) or a Redis list")  # fmt: skip
+    p.add_argument(
+        "--num-learners",
+        type=_number("--num-learners", int, 0),
+        default=0,
+        help="0: one learner in the driver process; N: N remote learners (DDP)",
+    )
+    p.add_argument(
+        "--placement",
+        choices=PLACEMENTS,
+        default="any",
+        help="any: wherever CPUs are free; resources: runners/learners need drover_env_runner/"
+        "drover_learner node resources (see cluster.yaml)",
+    )
+    p.add_argument(
+        "--sample-queue",
+        default="ray",
+        metavar="ray|redis://:PASSWORD@HOST:PORT/DB",
+        help="where samples travel: Ray's object store (default) or a Redis list",
+    )
     p.add_argument("--seed", type=int)
-    p.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
-                   help="overrides: training settings (lr=1e-4), env.KEY, model.KEY, env_runners.KEY, "
-                   "learners.KEY")  # fmt: skip
+    p.add_argument(
+        "--set",
+        nargs="*",
+        default=[],
+        metavar="KEY=VALUE",
+        help="overrides: training settings (lr=1e-4), env.KEY, model.KEY, env_runners.KEY, learners.KEY",
+    )
 
 
 def _experiment(args: argparse.Namespace) -> Experiment:
@@ -108,18 +124,28 @@ def build_parser() -> argparse.ArgumentParser:
     )
     t.add_argument("--output", type=Path, default=Path("runs/latest"), help="results directory")
     t.add_argument("--name", help="experiment name tagging the dashboard metrics (default: the output dir's name)")
-    t.add_argument("--checkpoint-every", type=_number("--checkpoint-every", int, 0), default=10,
-                   help="iterations between checkpoints (0: only the final one)")  # fmt: skip
+    t.add_argument(
+        "--checkpoint-every",
+        type=_number("--checkpoint-every", int, 0),
+        default=10,
+        help="iterations between checkpoints (0: only the final one)",
+    )
     t.add_argument("--resume", type=Path, help="checkpoint directory to continue from")
 
     s = sub.add_parser("tune", help="search hyper-parameters with Ray Tune", epilog=TUNE_EXAMPLES, formatter_class=raw)
     _add_experiment_args(s)
     s.add_argument("--num-samples", type=_number("--num-samples", int, 1), default=4, help="trials to run")
     s.add_argument("--scheduler", choices=SCHEDULERS, default="asha", help="trial scheduler")
-    s.add_argument("--search", nargs="*", default=[], metavar="KEY=DIST:ARGS",
-                   help=f"search terms; DIST one of {', '.join(DISTRIBUTIONS)}")  # fmt: skip
-    s.add_argument("--max-concurrent", type=_number("--max-concurrent", int, 1), default=1,
-                   help="trials running at once")  # fmt: skip
+    s.add_argument(
+        "--search",
+        nargs="*",
+        default=[],
+        metavar="KEY=DIST:ARGS",
+        help=f"search terms; DIST one of {', '.join(DISTRIBUTIONS)}",
+    )
+    s.add_argument(
+        "--max-concurrent", type=_number("--max-concurrent", int, 1), default=1, help="trials running at once"
+    )
     s.add_argument("--stop-timesteps", type=_number("--stop-timesteps", int, 1), help="env steps per trial")
     s.add_argument("--output", type=Path, default=Path("runs/tune"), help="results directory")
     s.add_argument("--resume", action="store_true", help="continue the interrupted search stored in --output")
@@ -145,17 +171,29 @@ def main(argv: list[str] | None = None) -> int:
             if stop.timesteps is None and stop.episode_return is None and stop.time_s is None:
                 stop.timesteps = experiment.resolved()["stop_timesteps"]
             summary = train(experiment, stop, args.output, args.checkpoint_every, args.resume, name=args.name)
-            print(f"result: {args.output / 'result.json'} (return {summary['episode_return_mean']}, "
-                  f"{summary['env_steps']:,} steps in {summary['wall_s']:.0f} s)")  # fmt: skip
+            print(
+                f"result: {args.output / 'result.json'} (return {summary['episode_return_mean']}, "
+                f"{summary['env_steps']:,} steps in {summary['wall_s']:.0f} s)"
+            )
         elif args.command == "tune":
             from app.tune_search import parse_search, run_search
 
             experiment = _experiment(args)
             stop_timesteps = args.stop_timesteps or experiment.resolved()["stop_timesteps"]
-            summary = run_search(experiment, parse_search(args.search), args.num_samples, args.scheduler,
-                                 args.max_concurrent, stop_timesteps, args.output, resume=args.resume)  # fmt: skip
-            print(f"best: {summary.get('best_params')} return {summary.get('best_episode_return_mean')} "
-                  f"checkpoint {summary.get('checkpoint')} ({args.output / 'best_config.json'})")  # fmt: skip
+            summary = run_search(
+                experiment,
+                parse_search(args.search),
+                args.num_samples,
+                args.scheduler,
+                args.max_concurrent,
+                stop_timesteps,
+                args.output,
+                resume=args.resume,
+            )
+            print(
+                f"best: {summary.get('best_params')} return {summary.get('best_episode_return_mean')} "
+                f"checkpoint {summary.get('checkpoint')} ({args.output / 'best_config.json'})"
+            )
         elif args.command == "evaluate":
             from app.evaluate import check_checkpoint, evaluate, format_report
 

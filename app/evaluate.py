@@ -143,8 +143,9 @@ def evaluate(
     results = []
     for index in range(episodes):
         obs, info = env.reset(seed=seed + index)
-        episode = SingleAgentEpisode(observations=[obs], infos=[info], observation_space=env.observation_space,
-                                     action_space=env.action_space)  # fmt: skip
+        episode = SingleAgentEpisode(
+            observations=[obs], infos=[info], observation_space=env.observation_space, action_space=env.action_space
+        )
         stats = EpisodeStats(env_name, dt)
         stats.x0 = info.get("x_position", 0.0)
         terminated = truncated = False
@@ -153,13 +154,21 @@ def evaluate(
             batch = env_to_module(episodes=[episode], rl_module=module, explore=not deterministic, shared_data=shared)
             with torch.no_grad():
                 out = module.forward_inference(batch) if deterministic else module.forward_exploration(batch)
-            out = module_to_env(batch=out, episodes=[episode], rl_module=module, explore=not deterministic,
-                                shared_data=shared)  # fmt: skip
+            out = module_to_env(
+                batch=out, episodes=[episode], rl_module=module, explore=not deterministic, shared_data=shared
+            )
             action = out.pop(Columns.ACTIONS)[0]
             action_for_env = out.pop(Columns.ACTIONS_FOR_ENV, [action])[0]
             obs, reward, terminated, truncated, info = env.step(action_for_env)
-            episode.add_env_step(obs, action, reward, infos=info, terminated=terminated, truncated=truncated,
-                                 extra_model_outputs={k: v[0] for k, v in out.items()})  # fmt: skip
+            episode.add_env_step(
+                obs,
+                action,
+                reward,
+                infos=info,
+                terminated=terminated,
+                truncated=truncated,
+                extra_model_outputs={k: v[0] for k, v in out.items()},
+            )
             stats.step(reward, info)
             if video and index == 0 and (stats.length - 1) % frame_every == 0:
                 frames.append(env.render())

@@ -17,7 +17,7 @@ import gymnasium as gym
 
 import envs
 from algorithms import VTracePPOConfig
-from algorithms.redis_queue import redact
+from algorithms.transport.redis_queue import redact
 from app.placement import placement_settings
 from app.presets import get_preset
 
@@ -57,8 +57,15 @@ class Experiment:
         preset["env_runners"]["num_env_runners"] = self.num_env_runners
         if self.num_envs_per_runner is not None:
             preset["env_runners"]["num_envs_per_env_runner"] = self.num_envs_per_runner
-        return {"env": self.env, "preset": self.preset, "seed": self.seed, "num_learners": self.num_learners,
-                "placement": self.placement, "sample_queue": redact(self.sample_queue), **preset}  # fmt: skip
+        return {
+            "env": self.env,
+            "preset": self.preset,
+            "seed": self.seed,
+            "num_learners": self.num_learners,
+            "placement": self.placement,
+            "sample_queue": redact(self.sample_queue),
+            **preset,
+        }
 
     def build_config(self) -> VTracePPOConfig:
         """A validated config; UsageError (one line) for anything wrong."""

@@ -5,7 +5,8 @@ queue, rebuilds the env, connectors and RLModule the learner uses (from the weig
 ``experiment`` section), samples with Drover's ``VectorEnvRunner`` (RLlib's ``SingleAgentEnvRunner``;
 no Ray cluster is joined) and pushes each ``sample()`` call's episode chunks back onto the queue, where
 the learner trains on them alongside the Ray env runners' samples. Weights are re-pulled before each
-``sample()`` when a newer version is published. Nothing it receives is unpickled (``algorithms.trajectory_codec``).
+``sample()`` when a newer version is published. Nothing it receives is unpickled
+(``algorithms.transport.trajectory_codec``).
 
     drover train --env Spider-v0 --sample-queue redis://:$REDIS_PASSWORD@127.0.0.1:6379/0
     python -m app.external_actor --sample-queue redis://:$REDIS_PASSWORD@127.0.0.1:6379/0
@@ -44,6 +45,23 @@ def _runner_state(message: dict[str, Any]) -> dict[str, Any]:
     }
 
 
+def config_from_runner_spec(spec: dict[str, Any], num_envs: int | None = None):
+    """A local (``num_env_runners=0``) ``VTracePPOConfig`` matching ``algorithms.transport.runner_spec``."""
+    from algorithms import VTracePPOConfig
+
+    return (
+        VTracePPOConfig()
+        .environment(spec["env"], env_config=spec["env_config"])
+        .env_runners(
+            num_env_runners=0,
+            num_envs_per_env_runner=num_envs or spec["num_envs_per_env_runner"],
+            rollout_fragment_length=spec["rollout_fragment_length"],
+        )
+        .training(**spec["training"])
+        .rl_module(model_config=spec["model_config"])
+    )
+
+
 def run(
     url: str,
     prefix: str = "drover",
@@ -54,10 +72,9 @@ def run(
 ) -> dict[str, Any]:
     """Sample until ``max_steps`` env steps (or a signal); returns a summary."""
     import envs  # noqa: F401  (registers Spider-v0 / Driving-v0)
-    from algorithms.env_runner import VectorEnvRunner
-    from algorithms.redis_env_runner import config_from_runner_spec
-    from algorithms.redis_queue import RedisSampleQueue
-    from algorithms.trajectory_codec import encode_episodes
+    from algorithms.sampling.env_runner import VectorEnvRunner
+    from algorithms.transport.redis_queue import RedisSampleQueue
+    from algorithms.transport.trajectory_codec import encode_episodes
 
     queue = RedisSampleQueue(url, prefix=prefix)
     stop = {"signal": None}
@@ -97,8 +114,11 @@ def run(
             now = time.monotonic()
             if now - last_report >= report_every_s:
                 ret = runner.get_metrics().get("episode_return_mean", float("nan"))
-                print(f"external actor: {steps:,} steps | {steps / (now - start):,.0f} steps/s | weights v{version} "
-                      f"| return {ret:.1f} | dropped {dropped:,}", flush=True)  # fmt: skip
+                print(
+                    f"external actor: {steps:,} steps | {steps / (now - start):,.0f} steps/s | weights v{version} "
+                    f"| return {ret:.1f} | dropped {dropped:,}",
+                    flush=True,
+                )
                 last_report = now
     finally:
         runner.stop()
@@ -109,16 +129,18 @@ def run(
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(prog="python -m app.external_actor", description=__doc__,
-                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    parser = _Parser(
+        prog="python -m app.external_actor", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
     parser.add_argument("--sample-queue", required=True, metavar="redis://:PASSWORD@HOST:PORT/DB")
     parser.add_argument("--prefix", default="drover", help="Redis key prefix (the learner's redis_key_prefix)")
     parser.add_argument("--max-steps", type=_number("--max-steps", int, 1), help="stop after this many env steps")
     parser.add_argument("--num-envs", type=_number("--num-envs", int, 1), help="envs stepped in this process")
-    parser.add_argument("--wait-s", type=_number("--wait-s", float, 0.0), default=300.0,
-                        help="how long to wait for the first weights")  # fmt: skip
+    parser.add_argument(
+        "--wait-s", type=_number("--wait-s", float, 0.0), default=300.0, help="how long to wait for the first weights"
+    )
     args = parser.parse_args(argv)
-    from algorithms.redis_queue import check_redis_url
+    from algorithms.transport.redis_queue import check_redis_url
 
     try:
         check_redis_url(args.sample_queue)

@@ -15,8 +15,7 @@ Preset = dict[str, Any]
 _SMALL_MLP = {"actor_hiddens": [64, 64], "critic_hiddens": [64, 64]}
 
 
-def _control_preset(env_config: dict[str, Any], lr: float, gamma: float, stop_timesteps: int,
-                    num_envs: int) -> Preset:  # fmt: skip
+def _control_preset(env_config: dict[str, Any], lr: float, gamma: float, stop_timesteps: int, num_envs: int) -> Preset:
     """The shared shape of the Spider and Driving presets: ``num_envs`` envs per runner, 64-step
     rollouts, 2048-step batches cut into 4 minibatches of 512 steps (whole 64-step rows), 4 passes."""
     return {

@@ -139,18 +139,26 @@ def _scheduler(name: str, stop_timesteps: int, mutations: dict[str, Any]):
     from ray.tune.schedulers import ASHAScheduler, PopulationBasedTraining
 
     if name == "asha":
-        return ASHAScheduler(time_attr=STEPS, max_t=stop_timesteps, grace_period=max(stop_timesteps // 8, 1),
-                             reduction_factor=2)  # fmt: skip
+        return ASHAScheduler(
+            time_attr=STEPS, max_t=stop_timesteps, grace_period=max(stop_timesteps // 8, 1), reduction_factor=2
+        )
     # The first iterations report no env steps and no return yet: PBT waits for them (require_attrs off).
-    return PopulationBasedTraining(time_attr=STEPS, perturbation_interval=max(stop_timesteps // 8, 1),
-                                   hyperparam_mutations=mutations, require_attrs=False)  # fmt: skip
+    return PopulationBasedTraining(
+        time_attr=STEPS,
+        perturbation_interval=max(stop_timesteps // 8, 1),
+        hyperparam_mutations=mutations,
+        require_attrs=False,
+    )
 
 
 def _searched_values(config: dict[str, Any], terms: list[SearchTerm]) -> dict[str, Any]:
     out = {}
     for term in terms:
-        node = config if term.section == "training" else config.get(
-            "env_config" if term.section == "env" else "_model_config", {})  # fmt: skip
+        node = (
+            config
+            if term.section == "training"
+            else config.get("env_config" if term.section == "env" else "_model_config", {})
+        )
         out[term.label] = node.get(term.key)
     return out
 
@@ -186,8 +194,13 @@ def run_search(
     per_trial = experiment.num_env_runners + max(experiment.num_learners, 1)
     init_ray(num_cpus=per_trial * max_concurrent + 1)
     if resume:
-        tuner = tune.Tuner.restore(str(output / EXPERIMENT_NAME), trainable="VTracePPO", param_space=space,
-                                   resume_unfinished=True, resume_errored=True)  # fmt: skip
+        tuner = tune.Tuner.restore(
+            str(output / EXPERIMENT_NAME),
+            trainable="VTracePPO",
+            param_space=space,
+            resume_unfinished=True,
+            resume_errored=True,
+        )
     else:
         tuner = tune.Tuner(
             "VTracePPO",
@@ -239,25 +252,38 @@ def run_search(
             values = {(t.section, t.key): params[t.label] for t in terms}
             resolved = with_values(experiment, values).resolved()
             (Path(checkpoint) / EXPERIMENT_FILE).write_text(json.dumps(resolved, indent=2, default=str))
-        summary.update({"best_trial": best_row["trial"], "best_params": params,
-                        "best_episode_return_mean": best_row["best_episode_return_mean"], "checkpoint": checkpoint,
-                        "config": with_values(experiment, {(t.section, t.key): params[t.label]
-                                                           for t in terms}).resolved()})  # fmt: skip
+        summary.update(
+            {
+                "best_trial": best_row["trial"],
+                "best_params": params,
+                "best_episode_return_mean": best_row["best_episode_return_mean"],
+                "checkpoint": checkpoint,
+                "config": with_values(experiment, {(t.section, t.key): params[t.label] for t in terms}).resolved(),
+            }
+        )
     (output / "best_config.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
     """A plain-text results table, best first."""
-    rows = sorted(rows, key=lambda r: -(r["best_episode_return_mean"] if r["best_episode_return_mean"] is not None
-                                        else -math.inf))  # fmt: skip
+    rows = sorted(
+        rows, key=lambda r: -(r["best_episode_return_mean"] if r["best_episode_return_mean"] is not None else -math.inf)
+    )
     keys = sorted({k for r in rows for k in r["params"]})
     header = ["trial", *keys, "env_steps", "return", "best_return", "status"]
     lines = [header]
     for r in rows:
-        lines.append([r["trial"], *(_cell(r["params"].get(k)) for k in keys), f"{r['env_steps']:,}",
-                      _cell(r["episode_return_mean"]), _cell(r["best_episode_return_mean"]),
-                      "error" if r["error"] else "ok"])  # fmt: skip
+        lines.append(
+            [
+                r["trial"],
+                *(_cell(r["params"].get(k)) for k in keys),
+                f"{r['env_steps']:,}",
+                _cell(r["episode_return_mean"]),
+                _cell(r["best_episode_return_mean"]),
+                "error" if r["error"] else "ok",
+            ]
+        )
     widths = [max(len(str(line[i])) for line in lines) for i in range(len(header))]
     return "\n".join("  ".join(str(c).ljust(w) for c, w in zip(line, widths, strict=True)) for line in lines)
 

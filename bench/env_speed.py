@@ -47,8 +47,14 @@ def steps_per_second(name: str, config: dict, seconds: float, seed: int = 0) -> 
             episodes += 1
     elapsed = time.perf_counter() - start
     env.close()
-    return {"env": name, "config": config, "steps": steps, "episodes": episodes,
-            "seconds": round(elapsed, 2), "steps_per_s": round(steps / elapsed, 1)}  # fmt: skip
+    return {
+        "env": name,
+        "config": config,
+        "steps": steps,
+        "episodes": episodes,
+        "seconds": round(elapsed, 2),
+        "steps_per_s": round(steps / elapsed, 1),
+    }
 
 
 def main() -> None:
@@ -62,8 +68,13 @@ def main() -> None:
         row = steps_per_second(name, config, args.seconds)
         rows.append(row)
         print(f"{name:16s} {json.dumps(config):18s} {row['steps_per_s']:9.1f} steps/s")
-    machine = {"platform": platform.platform(), "processor": platform.processor(), "cpus": os.cpu_count(),
-               "python": platform.python_version(), "numpy": np.__version__}  # fmt: skip
+    machine = {
+        "platform": platform.platform(),
+        "processor": platform.processor(),
+        "cpus": os.cpu_count(),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+    }
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps({"results": rows, "machine": machine, "seconds_per_env": args.seconds}, indent=2))
     print(f"wrote {RESULTS}")

@@ -42,8 +42,9 @@ def appo_config(env: str, seed: int):
     from ray.rllib.algorithms.appo import APPOConfig
 
     spec = Experiment(env=env, seed=seed).resolved()
-    training = {k: v for k, v in spec["training"].items() if k in ("lr", "gamma", "train_batch_size_per_learner",
-                                                                  "num_epochs")}  # fmt: skip
+    training = {
+        k: v for k, v in spec["training"].items() if k in ("lr", "gamma", "train_batch_size_per_learner", "num_epochs")
+    }
     config = (
         APPOConfig()
         .environment(env, env_config=spec["env_config"])
@@ -77,14 +78,17 @@ def run(system: str, env: str, seed: int, max_steps: int) -> dict:
     threshold = THRESHOLDS[env]
     hit = next((c for c in curve if threshold is not None and c[2] >= threshold), None)
     return {
-        "system": system, "env": env, "seed": seed, "curve": curve,
+        "system": system,
+        "env": env,
+        "seed": seed,
+        "curve": curve,
         "best_return": max((c[2] for c in curve), default=None),
         "final_return": curve[-1][2] if curve else None,
         "threshold": threshold,
         "steps_to_threshold": hit[0] if hit else None,
         "wall_s_to_threshold": hit[1] if hit else None,
         "wall_s": round(time.perf_counter() - start, 1),
-    }  # fmt: skip
+    }
 
 
 def plot(rows: list[dict], path: Path) -> None:
@@ -125,8 +129,11 @@ def main() -> None:
     rows = []
     out = RESULTS / "learning.json"
     if out.exists():  # keep earlier runs of other envs/systems/seeds
-        rows = [r for r in json.loads(out.read_text())["results"]
-                if not (r["env"] in args.envs and r["system"] in args.systems and r["seed"] in args.seeds)]  # fmt: skip
+        rows = [
+            r
+            for r in json.loads(out.read_text())["results"]
+            if not (r["env"] in args.envs and r["system"] in args.systems and r["seed"] in args.seeds)
+        ]
     try:
         for env in args.envs:
             for seed in args.seeds:

@@ -31,14 +31,24 @@ def main() -> None:
     for ckpt in checkpoints:
         report = evaluate(ckpt, episodes=args.episodes, deterministic=True)
         iteration = max(steps_at) if ckpt.name == "final" else int(ckpt.name.split("_")[1])
-        rows.append({"checkpoint": ckpt.name, "env_steps": steps_at[iteration],
-                     "forward_speed_mean": report["forward_speed_mean"], "falls": report["falls"],
-                     "episode_return_mean": report["episode_return_mean"]})  # fmt: skip
+        rows.append(
+            {
+                "checkpoint": ckpt.name,
+                "env_steps": steps_at[iteration],
+                "forward_speed_mean": report["forward_speed_mean"],
+                "falls": report["falls"],
+                "episode_return_mean": report["episode_return_mean"],
+            }
+        )
         print(rows[-1], flush=True)
     first_1ms = next((r["env_steps"] for r in rows if r["forward_speed_mean"] >= 1.0 and r["falls"] == 0), None)
     RESULTS.mkdir(exist_ok=True)
-    out = {"run": args.run.name, "episodes_per_checkpoint": args.episodes, "first_checkpoint_at_1_m_per_s": first_1ms,
-           "checkpoints": rows}  # fmt: skip
+    out = {
+        "run": args.run.name,
+        "episodes_per_checkpoint": args.episodes,
+        "first_checkpoint_at_1_m_per_s": first_1ms,
+        "checkpoints": rows,
+    }
     (RESULTS / "spider_speed.json").write_text(json.dumps(out, indent=2))
     import matplotlib
 

@@ -72,8 +72,10 @@ def ceiling(env_name: str, env_config: dict, num_envs: int, processes: int, seco
     # Forked before Ray starts (see main), so the children inherit the imported envs.
     ctx = mp.get_context("fork")
     out: mp.Queue = ctx.Queue()
-    procs = [ctx.Process(target=_step_randomly, args=(env_name, env_config, num_envs, seconds, out))
-             for _ in range(processes)]  # fmt: skip
+    procs = [
+        ctx.Process(target=_step_randomly, args=(env_name, env_config, num_envs, seconds, out))
+        for _ in range(processes)
+    ]
     for p in procs:
         p.start()
     rates = [out.get(timeout=seconds + 120) for _ in procs]
@@ -106,18 +108,19 @@ def _appo_config(spec: dict[str, Any], num_env_runners: int):
             env_to_module_connector=connectors,
             num_envs_per_env_runner=spec["env_runners"]["num_envs_per_env_runner"],
             rollout_fragment_length=spec["env_runners"]["rollout_fragment_length"],
-        )  # fmt: skip
+        )
         .training(
             train_batch_size_per_learner=training["train_batch_size_per_learner"],
             lr=training.get("lr", 3e-4),
             gamma=training.get("gamma", 0.99),
-        )  # fmt: skip
+        )
         .rl_module(model_config={"fcnet_hiddens": model["actor_hiddens"], "vf_share_layers": False})
     )
 
 
-def _measure(algo, batch_size: int, warmup_s: float, window_s: float, lag_key: tuple[str, ...],
-             wait_for_update: bool = True) -> dict[str, Any]:  # fmt: skip
+def _measure(
+    algo, batch_size: int, warmup_s: float, window_s: float, lag_key: tuple[str, ...], wait_for_update: bool = True
+) -> dict[str, Any]:
     def read(result: dict[str, Any]) -> tuple[float, float, float]:
         learners = result.get("learners", {})
         steps = result.get("env_runners", {}).get("num_env_steps_sampled_lifetime", 0) or 0
@@ -155,17 +158,31 @@ def _measure(algo, batch_size: int, warmup_s: float, window_s: float, lag_key: t
     }
 
 
-def run_system(system: str, env_name: str, num_env_runners: int, num_envs: int | None, warmup_s: float,
-               window_s: float, redis_url: str | None, quick: bool = False) -> dict[str, Any]:  # fmt: skip
+def run_system(
+    system: str,
+    env_name: str,
+    num_env_runners: int,
+    num_envs: int | None,
+    warmup_s: float,
+    window_s: float,
+    redis_url: str | None,
+    quick: bool = False,
+) -> dict[str, Any]:
     from app.experiment import Experiment
 
-    experiment = Experiment(env=env_name, seed=0, num_env_runners=num_env_runners, num_envs_per_runner=num_envs,
-                            sample_queue=redis_url if system == "drover-redis" else "ray")  # fmt: skip
+    experiment = Experiment(
+        env=env_name,
+        seed=0,
+        num_env_runners=num_env_runners,
+        num_envs_per_runner=num_envs,
+        sample_queue=redis_url if system == "drover-redis" else "ray",
+    )
     spec = experiment.resolved()
     batch = spec["training"]["train_batch_size_per_learner"]
     if system == "ceiling":
-        return ceiling(env_name, spec["env_config"], spec["env_runners"]["num_envs_per_env_runner"], num_env_runners,
-                       window_s)  # fmt: skip
+        return ceiling(
+            env_name, spec["env_config"], spec["env_runners"]["num_envs_per_env_runner"], num_env_runners, window_s
+        )
     if system == "rllib-appo":
         config = _appo_config(spec, num_env_runners)
         lag_key = ("learners", "default_policy", "diff_num_grad_updates_vs_sampler_policy")
@@ -189,8 +206,22 @@ def _redis_server() -> tuple[subprocess.Popen, str]:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
     password = secrets.token_hex(16)
-    proc = subprocess.Popen([binary, "--port", str(port), "--bind", "127.0.0.1", "--requirepass", password,
-                             "--save", "", "--appendonly", "no"], stdout=subprocess.DEVNULL)  # fmt: skip
+    proc = subprocess.Popen(
+        [
+            binary,
+            "--port",
+            str(port),
+            "--bind",
+            "127.0.0.1",
+            "--requirepass",
+            password,
+            "--save",
+            "",
+            "--appendonly",
+            "no",
+        ],
+        stdout=subprocess.DEVNULL,
+    )
     time.sleep(0.5)
     return proc, f"redis://:{password}@127.0.0.1:{port}/0"
 
@@ -218,9 +249,20 @@ def main() -> None:
     runs: dict[tuple[str, str], list[dict[str, Any]]] = {}
 
     def measure(env_name: str, system: str, redis_url: str | None = None) -> None:
-        row = {"env": env_name, "system": system,
-               **run_system(system, env_name, args.num_env_runners, args.num_envs_per_runner, warmup, window,
-                            redis_url, quick=args.quick)}  # fmt: skip
+        row = {
+            "env": env_name,
+            "system": system,
+            **run_system(
+                system,
+                env_name,
+                args.num_env_runners,
+                args.num_envs_per_runner,
+                warmup,
+                window,
+                redis_url,
+                quick=args.quick,
+            ),
+        }
         runs.setdefault((env_name, system), []).append(row)
         print(json.dumps(row), flush=True)
 
@@ -246,10 +288,19 @@ def main() -> None:
             redis_proc.wait(timeout=10)
     results = [median_run(rows) for rows in runs.values()]
     results.sort(key=lambda r: (args.envs.index(r["env"]), SYSTEMS.index(r["system"])))
-    machine = {"cpus": os.cpu_count(), "platform": platform.platform(), "python": platform.python_version(),
-               "ray": ray.__version__, "num_env_runners": args.num_env_runners, "window_s": window,
-               "num_envs_per_runner": args.num_envs_per_runner or "preset", "warmup_s": warmup, "quick": args.quick,
-               "repeats": args.repeats, "wall_s": round(time.perf_counter() - start, 1)}  # fmt: skip
+    machine = {
+        "cpus": os.cpu_count(),
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "ray": ray.__version__,
+        "num_env_runners": args.num_env_runners,
+        "window_s": window,
+        "num_envs_per_runner": args.num_envs_per_runner or "preset",
+        "warmup_s": warmup,
+        "quick": args.quick,
+        "repeats": args.repeats,
+        "wall_s": round(time.perf_counter() - start, 1),
+    }
     args.output.parent.mkdir(parents=True, exist_ok=True)
     args.output.write_text(json.dumps({"results": results, "machine": machine}, indent=2))
     print(markdown_table(results))
@@ -268,15 +319,19 @@ def median_run(rows: list[dict[str, Any]]) -> dict[str, Any]:
 def markdown_table(results: list[dict[str, Any]]) -> str:
     ceilings = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "ceiling"}
     appo = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "rllib-appo"}
-    lines = ["| env | system | env steps/s | trained steps/s | policy lag | × APPO | % of ceiling |",
-             "|---|---|---:|---:|---:|---:|---:|"]  # fmt: skip
+    lines = [
+        "| env | system | env steps/s | trained steps/s | policy lag | × APPO | % of ceiling |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
     for r in results:
         vs_appo = f"{r['env_steps_per_s'] / appo[r['env']]:.2f}" if appo.get(r["env"]) else "–"
         vs_ceiling = f"{100 * r['env_steps_per_s'] / ceilings[r['env']]:.0f} %" if ceilings.get(r["env"]) else "–"
         trained = "–" if r["trained_steps_per_s"] is None else f"{r['trained_steps_per_s']:,.0f}"
         lag = "–" if r["policy_lag_mean"] is None else f"{r['policy_lag_mean']:.2f}"
-        lines.append(f"| {r['env']} | {r['system']} | {r['env_steps_per_s']:,.0f} | {trained} | {lag} | {vs_appo} | "
-                     f"{vs_ceiling} |")  # fmt: skip
+        lines.append(
+            f"| {r['env']} | {r['system']} | {r['env_steps_per_s']:,.0f} | {trained} | {lag} | {vs_appo} | "
+            f"{vs_ceiling} |"
+        )
     return "\n".join(lines)
 
 

@@ -375,9 +375,18 @@ class DrivingEnv(AbstractEnv):
         cfg, ego = self.cfg, self.vehicle
         pos, heading, length, width, vel = self._objects()
         dist, closing = lidar(
-            ego.position, ego.heading, ego.velocity, pos, heading, length, width, vel,
-            self.road_edges, cfg["lidar_beams"], cfg["lidar_range"],
-        )  # fmt: skip
+            ego.position,
+            ego.heading,
+            ego.velocity,
+            pos,
+            heading,
+            length,
+            width,
+            vel,
+            self.road_edges,
+            cfg["lidar_beams"],
+            cfg["lidar_range"],
+        )
         if self.noise > 0:
             dist = dist * (1.0 + self.noise * self.np_random.standard_normal(dist.shape))
         lidar_obs = np.stack([np.clip(dist / cfg["lidar_range"], 0.0, 1.0), np.clip(closing / 50.0, -1.0, 1.0)], 1)
@@ -399,9 +408,17 @@ class DrivingEnv(AbstractEnv):
         }
         if cfg["camera"]:
             frame = camera(
-                ego.position, (ego.heading, ego.LENGTH, ego.WIDTH), pos, heading, length, width,
-                self.lane_centres, LANE_WIDTH, cfg["camera_size"], cfg["camera_resolution"],
-            )  # fmt: skip
+                ego.position,
+                (ego.heading, ego.LENGTH, ego.WIDTH),
+                pos,
+                heading,
+                length,
+                width,
+                self.lane_centres,
+                LANE_WIDTH,
+                cfg["camera_size"],
+                cfg["camera_resolution"],
+            )
             if self.frames is None:
                 self.frames = np.repeat(frame[None], cfg["camera_stack"], axis=0)
             else:

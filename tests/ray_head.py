@@ -42,19 +42,37 @@ class RayHead:
 
     def __enter__(self) -> RayHead:
         cmd = [
-            str(Path(sys.executable).parent / "ray"), "start", "--head", "--block",
-            "--node-ip-address", "127.0.0.1", "--port", str(self.gcs_port),
-            "--dashboard-host", "127.0.0.1", "--dashboard-port", str(self.dashboard_port),
-            "--metrics-export-port", str(self.metrics_port), "--num-cpus", str(self.num_cpus),
-            "--temp-dir", str(self.temp_dir), "--disable-usage-stats",
+            str(Path(sys.executable).parent / "ray"),
+            "start",
+            "--head",
+            "--block",
+            "--node-ip-address",
+            "127.0.0.1",
+            "--port",
+            str(self.gcs_port),
+            "--dashboard-host",
+            "127.0.0.1",
+            "--dashboard-port",
+            str(self.dashboard_port),
+            "--metrics-export-port",
+            str(self.metrics_port),
+            "--num-cpus",
+            str(self.num_cpus),
+            "--temp-dir",
+            str(self.temp_dir),
+            "--disable-usage-stats",
             # Fixed defaults (52365, 10001) collide with any other Ray on the machine.
-            "--dashboard-agent-listen-port", str(free_port()), "--ray-client-server-port", str(free_port()),
-        ]  # fmt: skip
+            "--dashboard-agent-listen-port",
+            str(free_port()),
+            "--ray-client-server-port",
+            str(free_port()),
+        ]
         if self.resources:
             cmd += ["--resources", self.resources]
         self.log = open(self.log_path, "w")  # noqa: SIM115
-        self.proc = subprocess.Popen(cmd, env=self.env, stdout=self.log, stderr=subprocess.STDOUT,
-                                     start_new_session=True)  # fmt: skip
+        self.proc = subprocess.Popen(
+            cmd, env=self.env, stdout=self.log, stderr=subprocess.STDOUT, start_new_session=True
+        )
         deadline = time.time() + 120
         while time.time() < deadline:
             try:
@@ -71,8 +89,17 @@ class RayHead:
 
     def auth_header(self) -> dict[str, str]:
         """The header Ray's token authentication (on by default in Ray 2.61) asks for."""
-        token = subprocess.run([str(Path(sys.executable).parent / "ray"), "get-auth-token"], env=self.env,
-                               capture_output=True, text=True, timeout=60).stdout.strip().splitlines()  # fmt: skip
+        token = (
+            subprocess.run(
+                [str(Path(sys.executable).parent / "ray"), "get-auth-token"],
+                env=self.env,
+                capture_output=True,
+                text=True,
+                timeout=60,
+            )
+            .stdout.strip()
+            .splitlines()
+        )
         return {"Authorization": f"Bearer {token[-1]}"} if token else {}
 
     def __exit__(self, *exc) -> None:

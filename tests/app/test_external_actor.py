@@ -20,17 +20,34 @@ pytestmark = pytest.mark.slow
 
 def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
     with RedisServer() as server:
-        experiment = Experiment(env="CartPole-v1", seed=0, sample_queue=server.url,
-                                overrides={"model": {"actor_hiddens": [32], "critic_hiddens": [32]}})  # fmt: skip
+        experiment = Experiment(
+            env="CartPole-v1",
+            seed=0,
+            sample_queue=server.url,
+            overrides={"model": {"actor_hiddens": [32], "critic_hiddens": [32]}},
+        )
         algo = experiment.build_config().build_algo()
         actor = None
         try:
             first = algo.train()  # publishes the first weights
             actor = subprocess.Popen(
-                [sys.executable, "-m", "app.external_actor", "--sample-queue", server.url, "--num-envs", "2",
-                 "--wait-s", "60"],
-                cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True,
-            )  # fmt: skip
+                [
+                    sys.executable,
+                    "-m",
+                    "app.external_actor",
+                    "--sample-queue",
+                    server.url,
+                    "--num-envs",
+                    "2",
+                    "--wait-s",
+                    "60",
+                ],
+                cwd=ROOT,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.STDOUT,
+                text=True,
+                start_new_session=True,
+            )
             raw = redis.Redis.from_url(server.url)
             raw.rpush("drover:trajectories", b"\x93garbage")  # a malformed message arrives too
             raw.rpush("drover:trajectory_steps", 1)
@@ -51,16 +68,22 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
     assert queue["num_messages_rejected"] == 1
     assert queue["num_env_steps_received"] > queue["num_env_steps_received_external"]  # runners' samples too
     learner = results[-1]["learners"]
-    assert learner["__all_modules__"]["num_learner_updates"] > first.get("learners", {}).get(
-        "__all_modules__", {}).get("num_learner_updates", 0)  # fmt: skip
+    assert learner["__all_modules__"]["num_learner_updates"] > first.get("learners", {}).get("__all_modules__", {}).get(
+        "num_learner_updates", 0
+    )
     assert published >= 5  # the weights the external actor pulls keep moving
     returns = [r["env_runners"].get("episode_return_mean", 0) for r in results]
     assert max(returns) > 40, returns  # training on what came through Redis improves the policy (random ≈ 22)
 
 
 def test_external_actor_rejects_a_url_without_password():
-    proc = subprocess.run([sys.executable, "-m", "app.external_actor", "--sample-queue", "redis://127.0.0.1:1/0"],
-                          cwd=ROOT, capture_output=True, text=True, timeout=120,
-                          env={**os.environ, "RAY_ADDRESS": ""})  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "app.external_actor", "--sample-queue", "redis://127.0.0.1:1/0"],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "RAY_ADDRESS": ""},
+    )
     assert proc.returncode == 2 and "a password is required" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1

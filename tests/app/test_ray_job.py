@@ -39,14 +39,39 @@ def test_job_submit_trains_and_exports_metrics(tmp_path):
     with RayHead(num_cpus=3) as head:
         ray_cli = str(Path(head.env["PATH"].split(os.pathsep)[0]) / "ray")
         submit = [
-            ray_cli, "job", "submit", "--no-wait", "--address", head.dashboard_url, "--submission-id", job_id,
-            "--working-dir", ".", "--runtime-env", str(RUNTIME_ENV), "--",
+            ray_cli,
+            "job",
+            "submit",
+            "--no-wait",
+            "--address",
+            head.dashboard_url,
+            "--submission-id",
+            job_id,
+            "--working-dir",
+            ".",
+            "--runtime-env",
+            str(RUNTIME_ENV),
+            "--",
             # A time budget, not a step budget: the job must outlive a few of Ray's metric exports (every
             # 10 s); 12k steps took 4 s of training on a fast VM, one export at best.
-            "python", "-m", "app", "train", "--env", "CartPole-v1", "--stop-time-s", "25",
-            "--output", str(out), "--name", name, "--checkpoint-every", "0",
-            "--set", "model.actor_hiddens=[16]", "model.critic_hiddens=[16]",
-        ]  # fmt: skip
+            "python",
+            "-m",
+            "app",
+            "train",
+            "--env",
+            "CartPole-v1",
+            "--stop-time-s",
+            "25",
+            "--output",
+            str(out),
+            "--name",
+            name,
+            "--checkpoint-every",
+            "0",
+            "--set",
+            "model.actor_hiddens=[16]",
+            "model.critic_hiddens=[16]",
+        ]
         deadline = time.time() + 90
         while True:  # the node's job agent registers with the dashboard a few seconds after it starts
             submitted = subprocess.run(submit, cwd=ROOT, env=head.env, capture_output=True, text=True, timeout=120)
@@ -68,14 +93,26 @@ def test_job_submit_trains_and_exports_metrics(tmp_path):
             if status.is_terminal():
                 break
             time.sleep(2)
-        logs = subprocess.run([ray_cli, "job", "logs", "--address", head.dashboard_url, job_id],
-                              env=head.env, capture_output=True, text=True, timeout=60).stdout  # fmt: skip
+        logs = subprocess.run(
+            [ray_cli, "job", "logs", "--address", head.dashboard_url, job_id],
+            env=head.env,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        ).stdout
     assert status == JobStatus.SUCCEEDED, logs[-3000:] + str(status)
     assert "iter 1 |" in logs
     result = json.loads((out / "result.json").read_text())
     assert result["env_steps"] >= 12000 and Path(result["checkpoint"]).is_dir()
     # Gauges only get a value once measured; these are set from the first iterations on.
-    expected = {"drover_env_steps_per_s", "drover_env_steps_total", "drover_policy_lag_mean",
-                "drover_learner_queue_depth", "drover_rho_clip_fraction", "drover_learner_updates_per_s",
-                "drover_episode_return_mean", "drover_dropped_steps"}  # fmt: skip
+    expected = {
+        "drover_env_steps_per_s",
+        "drover_env_steps_total",
+        "drover_policy_lag_mean",
+        "drover_learner_queue_depth",
+        "drover_rho_clip_fraction",
+        "drover_learner_updates_per_s",
+        "drover_episode_return_mean",
+        "drover_dropped_steps",
+    }
     assert expected <= found, f"missing on {head.metrics_url}: {sorted(expected - found)}"

@@ -55,8 +55,15 @@ def test_search_values_are_validated_at_their_bounds():
 def _tune(args: list[str]) -> subprocess.Popen:
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
     env.pop("RAY_ADDRESS", None)
-    return subprocess.Popen([sys.executable, "-m", "app", "tune", *args], cwd=ROOT, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.STDOUT, text=True, start_new_session=True)  # fmt: skip
+    return subprocess.Popen(
+        [sys.executable, "-m", "app", "tune", *args],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
 
 
 def _finish(proc: subprocess.Popen, timeout: float) -> str:
@@ -70,8 +77,19 @@ def _finish(proc: subprocess.Popen, timeout: float) -> str:
 @pytest.mark.slow
 def test_search_is_interrupted_then_resumed_and_reports_the_best(tmp_path):
     out = tmp_path / "tune"
-    args = ["--env", "CartPole-v1", "--num-samples", "3", "--search", "lr=loguniform:1e-4:1e-3",
-            "--stop-timesteps", "3000", "--output", str(out), *TINY]  # fmt: skip
+    args = [
+        "--env",
+        "CartPole-v1",
+        "--num-samples",
+        "3",
+        "--search",
+        "lr=loguniform:1e-4:1e-3",
+        "--stop-timesteps",
+        "3000",
+        "--output",
+        str(out),
+        *TINY,
+    ]
     proc = _tune(args)
     # Interrupt once the first trial has finished (Tune writes its result rows as it goes).
     deadline = time.time() + 300
@@ -82,8 +100,9 @@ def test_search_is_interrupted_then_resumed_and_reports_the_best(tmp_path):
         time.sleep(1)
     os.killpg(proc.pid, signal.SIGINT)
     first = _finish(proc, 180)
-    assert not (out / "best_config.json").exists() or len(json.loads((out / "best_config.json").read_text())[
-        "trials"]) < 3, first[-2000:]  # fmt: skip
+    assert (
+        not (out / "best_config.json").exists() or len(json.loads((out / "best_config.json").read_text())["trials"]) < 3
+    ), first[-2000:]
 
     resumed = _finish(_tune(args + ["--resume"]), 400)
     summary = json.loads((out / "best_config.json").read_text())
@@ -99,9 +118,23 @@ def test_search_is_interrupted_then_resumed_and_reports_the_best(tmp_path):
 @pytest.mark.slow
 def test_pbt_search_runs_and_perturbs(tmp_path):
     out = tmp_path / "pbt"
-    args = ["--env", "CartPole-v1", "--scheduler", "pbt", "--num-samples", "2", "--max-concurrent", "2",
-            "--search", "lr=loguniform:1e-4:1e-3", "--stop-timesteps", "24000", "--output", str(out),
-            *TINY]  # fmt: skip
+    args = [
+        "--env",
+        "CartPole-v1",
+        "--scheduler",
+        "pbt",
+        "--num-samples",
+        "2",
+        "--max-concurrent",
+        "2",
+        "--search",
+        "lr=loguniform:1e-4:1e-3",
+        "--stop-timesteps",
+        "24000",
+        "--output",
+        str(out),
+        *TINY,
+    ]
     # PBT exploits only while both trials run; with 8000 steps the faster env runner finished a trial in
     # ~6 iterations and one run in two had no perturbation, so the trials are longer.
     proc = _tune(args)

@@ -18,8 +18,13 @@ def main() -> None:
     try:
         ray.init(address=cluster.address, log_to_driver=False)
         cluster.wait_for_nodes()
-        experiment = Experiment(env="CartPole-v1", seed=0, num_env_runners=2, placement="resources",
-                                overrides={"model": {"actor_hiddens": [16], "critic_hiddens": [16]}})  # fmt: skip
+        experiment = Experiment(
+            env="CartPole-v1",
+            seed=0,
+            num_env_runners=2,
+            placement="resources",
+            overrides={"model": {"actor_hiddens": [16], "critic_hiddens": [16]}},
+        )
         algo = experiment.build_config().build_algo()
         try:
             results = [algo.train() for _ in range(8)]

@@ -1,0 +1,193 @@
+"""The Redis transport: trajectories on a bounded list, weights under a versioned key.
+
+Keys (``PREFIX`` defaults to ``drover``):
+
+- ``PREFIX:trajectories`` — a list of ``drover.trajectories`` messages (oldest at the head) with a
+  parallel list ``PREFIX:trajectory_steps`` of their env-step counts. A push beyond ``max_len``
+  messages drops the oldest ones in the same Lua script and adds their steps to
+  ``PREFIX:dropped_steps``: back-pressure never blocks a sender.
+- ``PREFIX:weights`` — a hash ``{version, payload}`` replaced atomically by each publication.
+
+A password is required (``redis://:PASSWORD@HOST:PORT/DB``). Every call is retried with exponential
+back-off (0.1 s doubling to 5 s) while the connection is down, up to ``retry_s`` seconds. Payloads that
+are malformed, of another schema version or over ``max_payload_bytes`` are rejected and counted in
+``rejected`` (they are never unpickled: see ``algorithms.transport.trajectory_codec``).
+"""
+
+from __future__ import annotations
+
+import logging
+import time
+from collections import Counter
+from collections.abc import Callable
+from typing import Any, TypeVar
+from urllib.parse import urlparse
+
+from algorithms.transport.trajectory_codec import DEFAULT_MAX_BYTES, CodecError, decode_episodes, decode_weights
+
+logger = logging.getLogger(__name__)
+T = TypeVar("T")
+
+_PUSH = """
+local n = redis.call('RPUSH', KEYS[1], ARGV[1])
+redis.call('RPUSH', KEYS[2], ARGV[2])
+local dropped = 0
+while n > tonumber(ARGV[3]) do
+  redis.call('LPOP', KEYS[1])
+  dropped = dropped + tonumber(redis.call('LPOP', KEYS[2]))
+  n = n - 1
+end
+if dropped > 0 then redis.call('INCRBY', KEYS[3], dropped) end
+return dropped
+"""
+
+# Pops up to ARGV[1] messages and, in the same round trip, reads the list's depth and the dropped count.
+_POP = """
+local items = redis.call('LPOP', KEYS[1], ARGV[1])
+if items then redis.call('LPOP', KEYS[2], #items) else items = {} end
+return {items, redis.call('LLEN', KEYS[1]), tonumber(redis.call('GET', KEYS[3]) or '0')}
+"""
+
+
+def redact(url: str) -> str:
+    """``redis://:secret@host:6379/0`` → ``redis://:***@host:6379/0`` (for messages and logs)."""
+    parsed = urlparse(url)
+    if parsed.password is None:
+        return url
+    netloc = f"{parsed.username or ''}:***@{parsed.hostname}" + (f":{parsed.port}" if parsed.port else "")
+    return parsed._replace(netloc=netloc).geturl()
+
+
+def check_redis_url(url: str) -> None:
+    """ValueError (one line, password redacted) unless ``url`` is ``redis://[user]:PASSWORD@HOST:PORT/DB``."""
+    parsed = urlparse(url)
+    shape = "redis://:PASSWORD@HOST:PORT/DB"
+    if parsed.scheme != "redis" or not parsed.hostname:
+        raise ValueError(f"sample_queue = {redact(url)!r}; allowed values: 'ray' or {shape}")
+    if not parsed.password:
+        raise ValueError(f"sample_queue = {redact(url)!r}: a password is required ({shape})")
+    try:
+        int(parsed.path.lstrip("/") or 0)
+        _ = parsed.port
+    except ValueError:
+        raise ValueError(f"sample_queue = {redact(url)!r}: bad port or db number ({shape})") from None
+
+
+class RedisSampleQueue:
+    """Client of one Redis sample queue; see the module docstring for the keys and guarantees."""
+
+    def __init__(
+        self,
+        url: str,
+        *,
+        prefix: str = "drover",
+        max_len: int = 64,
+        max_payload_bytes: int = DEFAULT_MAX_BYTES,
+        retry_s: float = 60.0,
+    ) -> None:
+        import redis
+
+        check_redis_url(url)
+        self.url = redact(url)
+        self.max_len = max_len
+        self.max_payload_bytes = max_payload_bytes
+        self.retry_s = retry_s
+        self.keys = {
+            name: f"{prefix}:{name}" for name in ("trajectories", "trajectory_steps", "dropped_steps", "weights")
+        }
+        self.rejected: Counter[str] = Counter()
+        self.reconnects = 0
+        # The list's depth and the dropped-steps counter as the last pop saw them.
+        self.depth_at_last_pop = 0
+        self.dropped_steps_at_last_pop = 0
+        self._redis = redis.Redis.from_url(url, socket_timeout=10, socket_connect_timeout=5)
+        self._push = self._redis.register_script(_PUSH)
+        self._pop = self._redis.register_script(_POP)
+        self._errors = (redis.ConnectionError, redis.TimeoutError)
+        self._fatal = (redis.AuthenticationError, redis.ResponseError)  # a wrong password is not retried
+
+    @classmethod
+    def from_config(cls, config: Any) -> RedisSampleQueue:
+        """The queue of a ``VTracePPOConfig`` whose ``sample_queue`` is a Redis URL."""
+        return cls(
+            config.sample_queue,
+            prefix=config.redis_key_prefix,
+            max_len=config.redis_queue_max_len,
+            max_payload_bytes=int(config.redis_max_payload_mb * 2**20),
+        )
+
+    # --- retries ------------------------------------------------------------------------------
+    def _call(self, fn: Callable[[], T]) -> T:
+        delay, deadline = 0.1, time.monotonic() + self.retry_s
+        while True:
+            try:
+                return fn()
+            except self._fatal:
+                raise
+            except self._errors as err:
+                if time.monotonic() + delay > deadline:
+                    raise ConnectionError(f"Redis at {self.url} unreachable for {self.retry_s:.0f} s: {err}") from err
+                logger.warning("Redis at %s: %s; retrying in %.1f s", self.url, err, delay)
+                self.reconnects += 1
+                time.sleep(delay)
+                delay = min(delay * 2, 5.0)
+
+    # --- trajectories -------------------------------------------------------------------------
+    def push(self, payload: bytes, num_steps: int) -> int:
+        """Append one message; returns the env steps dropped to keep the list at ``max_len``."""
+        if len(payload) > self.max_payload_bytes:
+            self.rejected["oversized"] += 1
+            raise ValueError(f"trajectory message of {len(payload)} bytes > max_payload_bytes {self.max_payload_bytes}")
+        keys = [self.keys["trajectories"], self.keys["trajectory_steps"], self.keys["dropped_steps"]]
+        return int(self._call(lambda: self._push(keys=keys, args=[payload, int(num_steps), self.max_len])))
+
+    def pop_payloads(self, max_messages: int) -> list[bytes]:
+        """Up to ``max_messages`` raw messages, oldest first; also updates ``depth_at_last_pop`` and
+        ``dropped_steps_at_last_pop`` (one round trip for the three)."""
+        keys = [self.keys["trajectories"], self.keys["trajectory_steps"], self.keys["dropped_steps"]]
+        items, depth, dropped = self._call(lambda: self._pop(keys=keys, args=[int(max_messages)]))
+        self.depth_at_last_pop, self.dropped_steps_at_last_pop = int(depth), int(dropped)
+        return list(items)
+
+    def pop_episodes(self, max_messages: int) -> list[tuple[dict[str, Any], list]]:
+        """Up to ``max_messages`` decoded messages ``(header, episodes)``, oldest first; bad ones are
+        counted in ``rejected`` and skipped."""
+        out = []
+        for payload in self.pop_payloads(max_messages):
+            try:
+                out.append(decode_episodes(payload, self.max_payload_bytes))
+            except CodecError as err:
+                self.rejected[err.reason] += 1
+                logger.warning("rejected a trajectory message from %s: %s", self.url, err)
+        return out
+
+    def depth(self) -> int:
+        return int(self._call(lambda: self._redis.llen(self.keys["trajectories"])))
+
+    def dropped_steps(self) -> int:
+        return int(self._call(lambda: self._redis.get(self.keys["dropped_steps"])) or 0)
+
+    # --- weights ------------------------------------------------------------------------------
+    def publish_weights(self, version: int, payload: bytes) -> None:
+        key = self.keys["weights"]
+        self._call(lambda: self._redis.hset(key, mapping={"version": int(version), "payload": payload}))
+
+    def weights_version(self) -> int | None:
+        version = self._call(lambda: self._redis.hget(self.keys["weights"], "version"))
+        return None if version is None else int(version)
+
+    def fetch_weights(self, newer_than: int | None = None) -> dict[str, Any] | None:
+        """The published weights message if its version is above ``newer_than`` (None: any)."""
+        version = self.weights_version()
+        if version is None or (newer_than is not None and version <= newer_than):
+            return None
+        payload = self._call(lambda: self._redis.hget(self.keys["weights"], "payload"))
+        try:
+            return decode_weights(payload, self.max_payload_bytes)
+        except CodecError as err:
+            self.rejected[err.reason] += 1
+            logger.warning("rejected a weights message from %s: %s", self.url, err)
+            return None
+
+    def close(self) -> None:
+        self._redis.close()

@@ -1,0 +1,264 @@
+"""``VTracePPOTorchLearner``: the V-trace PPO loss on IMPALA's asynchronous learner thread.
+
+Per train batch (trajectory chunks of ``rollout_fragment_length`` steps, each followed by one
+bootstrap-only step that RLlib appends, ``LOSS_MASK`` = 0 there):
+
+1. Before the first pass, ``π_prox`` = the current policy's log-probabilities of the taken actions
+   (no gradient) and the policy lag ``n_updates − version(weights that sampled the step)``; steps
+   older than ``max_policy_lag`` get weight 0 and are counted as dropped.
+2. Each of ``num_epochs`` passes: V-trace (``algorithms.ops.vtrace``) with target ``π_prox``, behaviour
+   ``μ``, values ``V = σ v_φ + μ_V``; loss ``algorithms.ops.losses`` (clipped surrogate on the
+   (normalised) ``A^pg``, value loss on PopArt-normalised ``v_s``, entropy bonus, optional KL).
+3. After the update: PopArt statistics move toward the batch's ``v_s`` (outputs preserved), and the
+   KL coefficient adapts toward ``kl_target``.
+"""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+import torch
+from ray.rllib.algorithms.impala.impala_learner import IMPALALearner
+from ray.rllib.algorithms.impala.torch.impala_torch_learner import IMPALATorchLearner
+from ray.rllib.core import ALL_MODULES
+from ray.rllib.core.columns import Columns
+from ray.rllib.core.learner.learner import Learner
+from ray.rllib.core.learner.torch.torch_learner import TorchLearner
+from ray.rllib.core.learner.training_data import TrainingData
+from ray.rllib.utils.annotations import override
+from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
+
+from algorithms.ops.losses import (
+    adapt_kl_coeff,
+    clipped_surrogate_loss,
+    masked_mean,
+    normalize_advantages,
+    value_loss,
+)
+from algorithms.ops.popart import PopArt
+from algorithms.ops.vtrace import vtrace
+from algorithms.rllib_compat import IMPALALearnerInternals, make_time_major
+from algorithms.transport.learner_queue import DropOldestQueue
+
+PROX_LOGP = "prox_logp"
+POLICY_LAG = "policy_lag"
+FRESH = "fresh"
+
+
+class InProcessEpisodes(list):
+    """Episodes that the driver hands to its own learner (``num_learners=0``) where IMPALA's loop expects
+    an ``ObjectRef``: the loop passes them through as they are and ``update`` takes them by reference, where
+    a ref would cost a ``ray.put`` (serialise into the object store) and a ``ray.get`` in the same process."""
+
+
+class _ResultsReady(threading.Event):
+    """The learner thread sets this when it has results; ``IMPALALearner.update()`` waits on it every
+    ``broadcast_interval`` calls. Here that wait only looks, so a driver that hosts the learner goes on
+    collecting samples (and its runners on sampling) while the learner thread trains; the results come
+    with a later call, and what the learner cannot keep up with is dropped from its queue and counted."""
+
+    def wait(self, timeout: float | None = None) -> bool:
+        return super().wait(0)
+
+
+class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
+    """Learner for :class:`algorithms.vtrace_ppo.VTracePPO` (one module, torch, DDP-capable)."""
+
+    @override(IMPALALearner)
+    def build(self) -> None:
+        if not self.config.num_gpus_per_learner:
+            # Torch defaults to one thread per core of the machine; a CPU learner gets the cores it
+            # was given (the driver's learner: one), so it does not take the env runners' cores.
+            cpus = self.config.num_cpus_per_learner
+            torch.set_num_threads(max(1, int(cpus)) if isinstance(cpus, (int, float)) else 1)
+        self.install_learner_thread_in_queue(
+            DropOldestQueue(
+                maxsize=self.config.learner_queue_size,
+                size_of=lambda item: int(item[0].env_steps()) if isinstance(item, tuple) else 0,
+                on_drop=self._count_dropped_batch_as_done,
+            )
+        )
+        super().build()
+        if self.config.num_learners == 0:  # the driver's own learner (remote ones keep RLlib's wait)
+            self.replace_results_event(_ResultsReady())
+        self._popart: dict[str, PopArt] = {}
+        self._kl_coeff: dict[str, float] = {}
+        self._last_targets: dict[str, torch.Tensor] = {}
+        self._last_kl: dict[str, torch.Tensor] = {}
+        self._queue_dropped_logged = 0
+
+    def _count_dropped_batch_as_done(self, item: Any) -> None:
+        """An evicted batch never reaches the learner thread: count it toward the aggregation that
+        ``IMPALALearner.update()`` waits for, or that wait would never end."""
+        self.count_update_done()
+
+    @override(IMPALALearner)
+    def update(self, training_data: TrainingData, **kwargs):
+        refs = training_data.episodes_refs
+        if refs and any(isinstance(r, InProcessEpisodes) for r in refs):
+            # The in-process lists as they are; any real refs resolved by RLlib's own ``solve_refs``.
+            fetched = TrainingData(episodes_refs=[r for r in refs if not isinstance(r, InProcessEpisodes)])
+            if fetched.episodes_refs:
+                fetched.solve_refs()
+            in_process = [episode for r in refs if isinstance(r, InProcessEpisodes) for episode in r]
+            training_data.episodes = in_process + (fetched.episodes or [])
+            training_data.episodes_refs = None
+        return super().update(training_data, **kwargs)
+
+    # --- per batch, before the passes -----------------------------------------------------------
+    @override(Learner)
+    def _create_iterator_if_necessary(self, *, training_data, **kwargs):
+        batch = training_data.batch
+        if batch is not None:
+            for mid, module_batch in batch.policy_batches.items():
+                self._prepare_batch(mid, module_batch)
+        return super()._create_iterator_if_necessary(training_data=training_data, **kwargs)
+
+    @torch.no_grad()
+    def _prepare_batch(self, mid: str, b: Any) -> None:
+        cfg = self.config.get_config_for_module(mid)
+        module = self.module[mid].unwrapped()
+        inputs = module.forward_inference(b)[Columns.ACTION_DIST_INPUTS]  # actor only: no critic pass needed
+        dist = module.get_train_action_dist_cls().from_logits(inputs)
+        b[PROX_LOGP] = dist.logp(b[Columns.ACTIONS]).detach()
+        mask = b[Columns.LOSS_MASK].bool()
+        lag = (self.weights_seq_no - b[WEIGHTS_SEQ_NO]).float()
+        fresh = mask if cfg.max_policy_lag is None else mask & (lag <= cfg.max_policy_lag)
+        b[POLICY_LAG] = lag
+        b[FRESH] = fresh.float()
+        real = lag[mask]
+        stale_steps = int(mask.sum() - fresh.sum())
+        self.metrics.log_value((mid, "policy_lag_mean"), real.mean() if real.numel() else 0.0, window=1)
+        self.metrics.log_value((mid, "policy_lag_max"), real.max() if real.numel() else 0.0, window=1)
+        self.metrics.log_value((mid, "num_env_steps_dropped_stale"), stale_steps, reduce="lifetime_sum")
+        q = self.learner_thread_in_queue
+        self.metrics.log_value((ALL_MODULES, "learner_queue_depth"), q.qsize(), window=1)
+        dropped = q.dropped_steps - self._queue_dropped_logged
+        self._queue_dropped_logged = q.dropped_steps
+        self.metrics.log_value((ALL_MODULES, "num_env_steps_dropped_queue"), dropped, reduce="lifetime_sum")
+
+    # --- loss -----------------------------------------------------------------------------------
+    @override(Learner)
+    def compute_loss_for_module(self, *, module_id: str, config, batch: dict, fwd_out: dict) -> torch.Tensor:
+        module = self.module[module_id].unwrapped()
+        T = config.get_rollout_fragment_length()
+
+        def tm(x: torch.Tensor) -> torch.Tensor:
+            return make_time_major(x, trajectory_len=T, recurrent_seq_len=None)
+
+        mask = tm(batch[Columns.LOSS_MASK].float())
+        weights = tm(batch[FRESH])
+        # The last time-major step has no successor in this (mini)batch: its bootstrap value would be
+        # arbitrary, so it is treated like a bootstrap-only step (the step before still uses its V).
+        mask[-1, -1] = 0.0
+        weights = weights * mask
+        dist = module.get_train_action_dist_cls().from_logits(fwd_out[Columns.ACTION_DIST_INPUTS])
+        logp = tm(dist.logp(batch[Columns.ACTIONS]))
+        prox_logp = tm(batch[PROX_LOGP])
+        behaviour_logp = tm(batch[Columns.ACTION_LOGP])
+
+        v_norm = tm(fwd_out[Columns.VF_PREDS])  # critic output, normalised units
+        mu, sigma = module.value_mean, module.value_std
+        values = (sigma * v_norm + mu).detach()
+        bootstrap = torch.cat([values[0][1:], values[0][:1]])  # first value of the next row
+        discounts = config.gamma * (1.0 - tm(batch[Columns.TERMINATEDS].float())) * mask
+
+        vt = vtrace(
+            behaviour_logp,
+            prox_logp,
+            tm(batch[Columns.REWARDS].float()),
+            values,
+            bootstrap,
+            discounts,
+            clip_rho_threshold=config.vtrace_clip_rho_threshold,
+            clip_c_threshold=config.vtrace_clip_c_threshold,
+            clip_pg_rho_threshold=config.vtrace_clip_pg_rho_threshold,
+            lambda_=config.lambda_,
+            mask=mask,
+        )
+        advantages = vt.pg_advantages
+        if config.normalize_advantages:
+            advantages = normalize_advantages(advantages, weights)
+        policy_loss, clip_fraction = clipped_surrogate_loss(logp, prox_logp, advantages, weights, config.clip_param)
+        targets = (vt.vs - mu) / sigma if config.normalize_values else vt.vs
+        vf_loss = value_loss(v_norm, targets, weights)
+        entropy = masked_mean(tm(dist.entropy()), weights)
+        entropy_coeff = self.entropy_coeff_schedulers_per_module[module_id].get_current_value()
+        total = policy_loss + config.vf_loss_coeff * vf_loss - entropy_coeff * entropy
+
+        behaviour = module.get_train_action_dist_cls().from_logits(batch[Columns.ACTION_DIST_INPUTS])
+        kl = masked_mean(tm(behaviour.kl(dist)), weights)
+        if config.use_kl_loss:
+            total = total + self._kl_coeff.setdefault(module_id, config.kl_coeff) * kl
+
+        with torch.no_grad():
+            ratio = torch.exp(prox_logp - behaviour_logp)
+            rho_bar = config.vtrace_clip_rho_threshold
+            rho_clipped = (ratio > rho_bar).float() if rho_bar is not None else torch.zeros_like(ratio)
+            explained_var = 1.0 - torch.var((vt.vs - values)[mask > 0]) / torch.var(vt.vs[mask > 0]).clamp(min=1e-8)
+        self._last_targets[module_id] = vt.vs[weights > 0].detach()
+        self._last_kl[module_id] = kl.detach()  # read (one device sync) only when β adapts
+        self.metrics.log_dict(
+            {
+                "policy_loss": policy_loss,
+                "vf_loss": vf_loss,
+                "entropy": entropy,
+                "mean_kl": kl,
+                "kl_coeff": self._kl_coeff.get(module_id, config.kl_coeff) if config.use_kl_loss else 0.0,
+                "ppo_clip_fraction": clip_fraction,
+                "rho_mean": masked_mean(ratio, mask),
+                "rho_clip_fraction": masked_mean(rho_clipped, mask),
+                "vs_mean": masked_mean(vt.vs, mask),
+                "value_mean": mu,
+                "value_std": sigma,
+                "explained_variance": explained_var,
+            },
+            key=module_id,
+            window=1,
+        )
+        return total
+
+    # --- per batch, after the passes ------------------------------------------------------------
+    @override(Learner)
+    def after_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
+        super().after_gradient_based_update(timesteps=timesteps)
+        self.metrics.log_value((ALL_MODULES, "num_learner_updates"), 1, reduce="lifetime_sum")
+        for mid in list(self._last_targets):
+            cfg = self.config.get_config_for_module(mid)
+            module = self.module[mid].unwrapped()
+            targets = self._last_targets.pop(mid)
+            if cfg.normalize_values:  # also with no targets: every rank must join PopArt's all-reduce
+                popart = self._popart.setdefault(mid, PopArt(beta=cfg.value_norm_beta))
+                popart.update(targets, module.value_mean, module.value_std, module.critic[-1])
+            if cfg.use_kl_loss:
+                self._kl_coeff[mid] = adapt_kl_coeff(
+                    self._kl_coeff.get(mid, cfg.kl_coeff), float(self._last_kl[mid]), cfg.kl_target
+                )
+
+    # --- state, read or set while the learner thread trains ----------------------------------------
+    @override(TorchLearner)
+    def _update(self, batch: dict[str, Any]) -> Any:
+        """One minibatch step (forward, backward, optimizer step) under IMPALA's model lock, so that a
+        ``set_state`` from another thread (a restore into a running algorithm) waits for it: parameters
+        changed in place under autograd kill the learner thread, and training stops."""
+        with self.model_lock:
+            return super()._update(batch)
+
+    @override(Learner)
+    def get_state(self, *args, **kwargs) -> dict[str, Any]:
+        with self.model_lock:  # re-entrant: the learner thread takes it too, around its own get_state
+            state = super().get_state(*args, **kwargs)
+        state["kl_coeff"] = dict(self._kl_coeff)
+        return state
+
+    @override(Learner)
+    def set_state(self, state: dict[str, Any]) -> None:
+        with self.model_lock:
+            super().set_state(state)
+        self._kl_coeff.update(state.get("kl_coeff", {}))
+
+    @override(Learner)
+    def restore_from_path(self, *args, **kwargs) -> None:
+        with self.model_lock:  # RLlib restores the RLModule by its own restore_from_path, not set_state
+            super().restore_from_path(*args, **kwargs)

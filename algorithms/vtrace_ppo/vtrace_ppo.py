@@ -1,0 +1,313 @@
+"""``VTracePPOConfig`` and ``VTracePPO``: RLlib IMPALA's asynchronous data flow with a V-trace PPO learner.
+
+Data flow (as IMPALA's): env runners sample with the weights they hold → their ``sample()`` results
+(Ray object refs, or Redis messages) → the learner's bounded drop-oldest in-queue → the V-trace PPO
+learner thread (``algorithms.vtrace_ppo.learner``) → weights broadcast every ``broadcast_interval``
+updates. The driver does not spin: ``timeout_s_sampler_manager > 0`` makes ``ray.wait`` on in-flight
+samples block when none is ready. A restore puts the checkpointed connector state (observation
+filter) and weights into every remote env runner and the env-runner state server.
+
+Transports (``sample_queue``):
+
+- ``"ray"``: each runner's ``sample()`` result stays in Ray's object store; the refs go to the learner.
+- ``redis://...``: runners (``RedisEnvRunner``) push their samples onto a bounded Redis list, where
+  external actors (``app/external_actor.py``) push theirs too; each training step pops whatever is
+  there, decodes it (``algorithms.transport.trajectory_codec``) and hands it to the same learner path:
+  to the driver's own learner by reference (``InProcessEpisodes``), to remote learners as object refs.
+  The newest weights and connector states are published to Redis for the external actors.
+
+Every setting is defined once in ``algorithms.vtrace_ppo.settings`` (defaults, allowed values, docs).
+Settings IMPALA/RLlib accept that this algorithm does not use (the old API stack's optimiser and
+replay options, a separate value optimiser) are rejected with an error rather than ignored.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import gymnasium as gym
+import ray
+from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
+from ray.rllib.algorithms.impala.impala import IMPALA, IMPALAConfig
+from ray.rllib.connectors.env_to_module import FlattenObservations
+from ray.rllib.core import (
+    COMPONENT_ENV_TO_MODULE_CONNECTOR,
+    COMPONENT_LEARNER,
+    COMPONENT_MODULE_TO_ENV_CONNECTOR,
+    COMPONENT_RL_MODULE,
+    DEFAULT_MODULE_ID,
+)
+from ray.rllib.core.rl_module.rl_module import RLModuleSpec
+from ray.rllib.utils.annotations import override
+from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
+from ray.tune.registry import register_trainable
+
+from algorithms.rllib_compat import (
+    custom_module_to_env_connector,
+    env_runner_state_server,
+    env_runner_weights_seq_no,
+    set_learner_weights_seq_no,
+)
+from algorithms.sampling.batched_connectors import (
+    ENV_TO_MODULE_DEFAULTS,
+    MODULE_TO_ENV_DEFAULTS,
+    BatchedActionsToEnv,
+    BatchedObservations,
+)
+from algorithms.sampling.env_runner import VectorEnvRunner
+from algorithms.sampling.observation_filter import BatchMeanStdFilter
+from algorithms.transport.redis_env_runner import RedisEnvRunner
+from algorithms.transport.redis_queue import RedisSampleQueue, check_redis_url
+from algorithms.transport.runner_spec import runner_spec
+from algorithms.transport.trajectory_codec import encode_weights
+from algorithms.vtrace_ppo.learner import InProcessEpisodes, VTracePPOTorchLearner
+from algorithms.vtrace_ppo.rl_module import ActorCriticModule, validate_model_config
+from algorithms.vtrace_ppo.settings import ADDED_TRAINING, SETTINGS, UNUSED_INHERITED
+
+
+class VTracePPOConfig(IMPALAConfig):
+    """Config for :class:`VTracePPO`; every setting it adds or changes: ``algorithms.vtrace_ppo.settings``."""
+
+    def __init__(self, algo_class: type | None = None) -> None:
+        super().__init__(algo_class=algo_class or VTracePPO)
+        self.env_runner_cls = VectorEnvRunner
+        for setting in SETTINGS:
+            setattr(self, setting.name, setting.default)
+
+    @override(IMPALAConfig)
+    def training(self, **kwargs: Any) -> VTracePPOConfig:
+        """IMPALA's ``training()`` plus the settings of ``algorithms.vtrace_ppo.settings.ADDED_TRAINING``."""
+        added = {name: kwargs.pop(name) for name in ADDED_TRAINING if name in kwargs}
+        super().training(**kwargs)
+        for name, value in added.items():
+            if value is not NotProvided:
+                setattr(self, name, value)
+        if added.get("sample_queue", NotProvided) is not NotProvided:
+            if self.sample_queue != "ray":
+                self.env_runner_cls = RedisEnvRunner
+            elif self.env_runner_cls is RedisEnvRunner:
+                self.env_runner_cls = VectorEnvRunner
+        return self
+
+    @override(IMPALAConfig)
+    def validate(self) -> None:
+        super().validate()
+        for setting in SETTINGS:
+            error = setting.error(getattr(self, setting.name))
+            if error is not None:
+                if setting.name == "sample_queue":  # never echo a URL: it may hold a password
+                    error = f"sample_queue is a {type(self.sample_queue).__name__}; allowed values: {setting.allowed}"
+                raise ValueError(error)
+        T = self.get_rollout_fragment_length() if self.rollout_fragment_length != "auto" else None
+        if self.minibatch_size is not None and not (
+            isinstance(self.minibatch_size, int)
+            and T
+            and self.minibatch_size % T == 0
+            and self.minibatch_size <= self.train_batch_size_per_learner
+        ):
+            raise ValueError(
+                f"minibatch_size = {self.minibatch_size!r}; allowed values: None (whole batch per pass) or a "
+                f"multiple of rollout_fragment_length ({self.rollout_fragment_length}) up to "
+                f"train_batch_size_per_learner ({self.train_batch_size_per_learner})"
+            )
+        if self.grad_clip is not None and self.grad_clip_by != "global_norm":
+            raise ValueError(f"grad_clip_by = {self.grad_clip_by!r}; allowed values: 'global_norm'")
+        for name, default in UNUSED_INHERITED.items():
+            if getattr(self, name) != default:
+                raise ValueError(f"{name} = {getattr(self, name)!r} is not used by VTracePPO; leave it at {default!r}")
+        if self.sample_queue != "ray":
+            check_redis_url(self.sample_queue)
+            if not (isinstance(self.env_runner_cls, type) and issubclass(self.env_runner_cls, RedisEnvRunner)):
+                raise ValueError(
+                    "sample_queue is a Redis URL: env_runner_cls must be a RedisEnvRunner (set it with "
+                    ".training(sample_queue=...))"
+                )
+        if self.is_multi_agent:
+            raise ValueError("multi-agent setups are not supported by VTracePPO; allowed: a single module")
+        validate_model_config(dict(self.model_config or {}))
+
+    @override(AlgorithmConfig)
+    def build_env_to_module_connector(self, env=None, spaces=None, device=None):
+        """RLlib's pipeline, preceded by ``FlattenObservations`` (Dict/Tuple observations) and, with
+        ``normalize_observations``, a ``MeanStdFilter`` (its statistics are part of the checkpoint);
+        RLlib's per-item default pieces become ``BatchedObservations`` (``algorithms.sampling``)."""
+        pipeline = super().build_env_to_module_connector(env=env, spaces=spaces, device=device)
+        if self._batched_connectors(self.add_default_connectors_to_env_to_module_pipeline):
+            for name in ENV_TO_MODULE_DEFAULTS:
+                pipeline.remove(name)
+            pipeline.append(BatchedObservations())
+        if self.normalize_observations:
+            pipeline.prepend(BatchMeanStdFilter())
+        obs_space = pipeline.input_observation_space
+        if isinstance(obs_space, (gym.spaces.Dict, gym.spaces.Tuple)):
+            pipeline.prepend(FlattenObservations())
+        return pipeline
+
+    @override(AlgorithmConfig)
+    def build_module_to_env_connector(self, env=None, spaces=None):
+        """RLlib's pipeline, its per-item default pieces after ``GetActions`` replaced by
+        ``BatchedActionsToEnv``; custom module-to-env connectors keep RLlib's pipeline."""
+        pipeline = super().build_module_to_env_connector(env=env, spaces=spaces)
+        custom = custom_module_to_env_connector(self)
+        if self._batched_connectors(self.add_default_connectors_to_module_to_env_pipeline) and custom is None:
+            for name in MODULE_TO_ENV_DEFAULTS:
+                pipeline.remove(name)
+            pipeline.append(
+                BatchedActionsToEnv(normalize_actions=self.normalize_actions, clip_actions=self.clip_actions)
+            )
+        return pipeline
+
+    def _batched_connectors(self, defaults_added: bool) -> bool:
+        """Batched pieces fit where RLlib's defaults are used, with one agent and a stateless module
+        (``ActorCriticModule``: no time axis, no recurrent state)."""
+        module_class = self.get_rl_module_spec().module_class
+        return (
+            defaults_added
+            and not self.is_multi_agent
+            and isinstance(module_class, type)
+            and issubclass(module_class, ActorCriticModule)
+        )
+
+    @override(IMPALAConfig)
+    def get_default_learner_class(self):
+        return VTracePPOTorchLearner
+
+    @override(IMPALAConfig)
+    def get_default_rl_module_spec(self) -> RLModuleSpec:
+        return RLModuleSpec(module_class=ActorCriticModule)
+
+    @property
+    @override(AlgorithmConfig)
+    def _model_config_auto_includes(self) -> dict[str, Any]:
+        return {}
+
+
+class VTracePPO(IMPALA):
+    """Asynchronous actor-learner PPO with V-trace off-policy correction; see the module docstring."""
+
+    @classmethod
+    @override(IMPALA)
+    def get_default_config(cls) -> VTracePPOConfig:
+        return VTracePPOConfig()
+
+    @override(IMPALA)
+    def setup(self, config) -> None:
+        super().setup(config)
+        self._redis = RedisSampleQueue.from_config(self.config) if self.config.sample_queue != "ray" else None
+        self._published = (-1, 0.0)  # (weights version, time) of the last publication to Redis
+
+    # --- Redis transport --------------------------------------------------------------------------
+    @override(IMPALA)
+    def _sample_and_get_connector_states(self):
+        refs, states, runner_metrics, indices = super()._sample_and_get_connector_states()
+        if self._redis is None:
+            return refs, states, runner_metrics, indices
+        # Runners returned empty lists (their samples went to Redis); train on what Redis holds.
+        message_steps = self.config.num_envs_per_env_runner * self.config.get_rollout_fragment_length()
+        max_messages = 2 * max(1, self.config.total_train_batch_size // message_steps)
+        rejected_before = sum(self._redis.rejected.values())
+        messages = self._redis.pop_episodes(max_messages)
+        # The driver's own learner takes the decoded episodes by reference; remote learners get refs.
+        local = self.config.num_learners == 0 and self.config.num_aggregator_actors_per_learner == 0
+        refs = [InProcessEpisodes(episodes) if local else ray.put(episodes) for _, episodes in messages]
+        steps = sum(len(e) for _, episodes in messages for e in episodes)
+        external = sum(
+            len(e)
+            for header, episodes in messages
+            if not str(header["source"]).startswith("env_runner")
+            for e in episodes
+        )
+        rejected = sum(self._redis.rejected.values()) - rejected_before
+        log = self.metrics.log_value
+        log(("sample_queue", "num_env_steps_received"), steps, reduce="lifetime_sum")
+        log(("sample_queue", "num_env_steps_received_external"), external, reduce="lifetime_sum")
+        log(("sample_queue", "num_messages_rejected"), rejected, reduce="lifetime_sum")
+        log(("sample_queue", "depth"), self._redis.depth_at_last_pop, window=1)
+        log(("sample_queue", "num_env_steps_dropped"), self._redis.dropped_steps_at_last_pop, window=1)
+        return refs, states, runner_metrics, indices
+
+    @override(IMPALA)
+    def training_step(self) -> None:
+        super().training_step()
+        # RLlib's LearnerGroup drops a batch for the remote learners that already hold
+        # ``max_requests_in_flight_per_learner`` requests (a lifetime count; 0 for the driver's own learner).
+        dropped = self.learner_group.get_stats()["learner_group_ts_dropped_lifetime"]
+        self.metrics.log_value(("learner_group", "num_env_steps_dropped"), dropped, window=1)
+        if self._redis is not None:
+            self._publish_weights()
+
+    def _publish_weights(self) -> None:
+        """Put the newest weights and connector states under the versioned Redis key (rate-limited)."""
+        version, when = self._published
+        if time.monotonic() - when < self.config.weights_publish_interval_s:
+            return
+        state = self.learner_group.get_state(
+            components=COMPONENT_LEARNER + "/" + COMPONENT_RL_MODULE, inference_only=True
+        )[COMPONENT_LEARNER]
+        new_version = int(state.get(WEIGHTS_SEQ_NO, 0))
+        if new_version <= version:
+            return
+        weights = state[COMPONENT_RL_MODULE][DEFAULT_MODULE_ID]
+        payload = encode_weights(new_version, weights, self._connector_states(), runner_spec(self.config))
+        self._redis.publish_weights(new_version, payload)
+        self._published = (new_version, time.monotonic())
+
+    def _connector_states(self) -> dict[str, Any]:
+        """The merged env-to-module / module-to-env connector states (e.g. observation-filter statistics)."""
+        if self.env_runner is not None:
+            return self.env_runner.get_state(
+                components=[COMPONENT_ENV_TO_MODULE_CONNECTOR, COMPONENT_MODULE_TO_ENV_CONNECTOR]
+            )
+        return {
+            COMPONENT_ENV_TO_MODULE_CONNECTOR: self.env_to_module_connector.get_state(),
+            COMPONENT_MODULE_TO_ENV_CONNECTOR: self.module_to_env_connector.get_state(),
+        }
+
+    @override(IMPALA)
+    def cleanup(self) -> None:
+        if getattr(self, "_redis", None) is not None:
+            self._redis.close()
+        super().cleanup()
+
+    # --- restore ------------------------------------------------------------------------------------
+    @override(IMPALA)
+    def restore_from_path(self, path, *args, **kwargs) -> None:
+        super().restore_from_path(path, *args, **kwargs)
+        self.push_restored_state_to_env_runners()
+
+    @override(IMPALA)
+    def set_state(self, state: dict[str, Any]) -> None:
+        super().set_state(state)
+        self.push_restored_state_to_env_runners()
+
+    def push_restored_state_to_env_runners(self) -> None:
+        """Make the restored connector state and weights win over anything the runners hold.
+
+        Runners apply a pulled state only when its ``WEIGHTS_SEQ_NO`` is newer than theirs, and the
+        state server may still hold the pre-restore state. So the restored state gets a sequence
+        number above every one seen (the learners continue from it), goes to the state server, and is
+        set on every remote runner with a blocking call (fire-and-forget calls can be skipped).
+        """
+        group = self.env_runner_group
+        if group is None or group.num_remote_env_runners() == 0:
+            return
+        state = self._connector_states()
+        learner_state = self.learner_group.get_state(
+            components=COMPONENT_LEARNER + "/" + COMPONENT_RL_MODULE, inference_only=True
+        )[COMPONENT_LEARNER]
+        server = env_runner_state_server(self)
+        seen = [learner_state.get(WEIGHTS_SEQ_NO, 0)]
+        seen += group.foreach_env_runner(env_runner_weights_seq_no, local_env_runner=False)
+        if server is not None:
+            seen.append(ray.get(server.get_version.remote()))
+        seq_no = max(seen) + 1
+        self.learner_group.foreach_learner(lambda learner, s=seq_no: set_learner_weights_seq_no(learner, s))
+        state[COMPONENT_RL_MODULE] = learner_state[COMPONENT_RL_MODULE]
+        state[WEIGHTS_SEQ_NO] = seq_no
+        if server is not None:
+            ray.get(server.push.remote(state))
+        group.foreach_env_runner(lambda runner, s=state: runner.set_state(s), local_env_runner=False)
+
+
+register_trainable("VTracePPO", VTracePPO)

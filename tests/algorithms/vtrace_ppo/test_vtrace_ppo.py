@@ -1,0 +1,254 @@
+"""VTracePPO on a local Ray: data flow, policy lag, idle driver, observation filter restore, Tune, the
+Redis queue's hand-off to local and remote learners."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from algorithms import VTracePPOConfig
+
+SMALL = {"actor_hiddens": [32], "critic_hiddens": [32]}
+
+
+def small_config(env="CartPole-v1", env_config=None, **training) -> VTracePPOConfig:
+    return (
+        VTracePPOConfig()
+        .environment(env, env_config=env_config or {})
+        .env_runners(num_env_runners=1, num_envs_per_env_runner=4, rollout_fragment_length=32)
+        .training(train_batch_size_per_learner=256, **training)
+        .rl_module(model_config=SMALL)
+        .reporting(min_time_s_per_iteration=1)
+    )
+
+
+def train_until(algo, predicate, max_iters=40):
+    result = {}
+    for _ in range(max_iters):
+        result = algo.train()
+        if predicate(result):
+            break
+    return result
+
+
+def learner(result):
+    return result.get("learners", {}).get("default_policy", {})
+
+
+def test_trains_and_reports_every_term(ray_local):
+    algo = small_config().build_algo()
+    try:
+        result = train_until(algo, lambda r: "policy_loss" in learner(r))
+        stats = learner(result)
+        for key in (
+            "policy_loss",
+            "vf_loss",
+            "entropy",
+            "mean_kl",
+            "ppo_clip_fraction",
+            "rho_mean",
+            "rho_clip_fraction",
+            "policy_lag_mean",
+            "policy_lag_max",
+            "value_mean",
+            "value_std",
+            "num_env_steps_dropped_stale",
+        ):
+            assert key in stats, key
+        assert np.isfinite(stats["policy_loss"]) and stats["policy_lag_mean"] >= 0
+        assert "learner_queue_depth" in result["learners"]["__all_modules__"]
+    finally:
+        algo.stop()
+
+
+def test_stale_steps_are_dropped_and_counted(ray_local):
+    # Weights reach the runner only every 4 updates: most steps are more than 0 updates old.
+    algo = small_config(max_policy_lag=0, broadcast_interval=4).build_algo()
+    try:
+        result = train_until(algo, lambda r: learner(r).get("num_env_steps_dropped_stale", 0) > 0)
+        assert learner(result)["num_env_steps_dropped_stale"] > 0
+        assert learner(result)["policy_lag_max"] > 0
+    finally:
+        algo.stop()
+
+
+def test_driver_blocks_when_no_sample_is_ready(ray_local):
+    import ray
+    from ray.tune.registry import register_env
+
+    from tests.algorithms.slow_env import SlowCartPole
+
+    register_env("SlowCartPole", lambda cfg: SlowCartPole(cfg))
+    config = small_config("SlowCartPole", {"delay_s": 0.004}).env_runners(num_envs_per_env_runner=1)
+    algo = config.build_algo()
+    try:
+        algo.train()
+        wall, cpu = time.perf_counter(), time.process_time()
+        for _ in range(3):
+            algo.train()
+        wall, cpu = time.perf_counter() - wall, time.process_time() - cpu
+        # The env runner produces ~250 steps/s; a driver spinning on ray.wait(timeout=0) burns ~100%.
+        assert cpu / wall < 0.5, f"driver used {cpu / wall:.0%} of a core while waiting for samples"
+    finally:
+        algo.stop()
+    del ray
+
+
+def test_runners_do_not_wait_for_a_slow_learner(ray_local, monkeypatch):
+    """With the learner slowed to one 256-step update per 2 s the runners still sample at their own pace
+    (thousands of steps/s): the learner's queue drops the oldest batches instead of the driver waiting
+    for the learner thread (then sampling is paced by the learner: 3,357 steps in 15 iterations when
+    measured with that wait)."""
+    from algorithms.vtrace_ppo.learner import VTracePPOTorchLearner
+
+    compute_loss = VTracePPOTorchLearner.compute_loss_for_module
+
+    def slow_loss(self, **kwargs):
+        time.sleep(0.5)
+        return compute_loss(self, **kwargs)
+
+    monkeypatch.setattr(VTracePPOTorchLearner, "compute_loss_for_module", slow_loss)
+    algo = small_config(num_epochs=4, minibatch_size=256).build_algo()
+    try:
+        result = train_until(
+            algo, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 4000, max_iters=15
+        )
+        sampled = result["env_runners"]["num_env_steps_sampled_lifetime"]
+        queue = algo.learner_group._learner._learner_thread_in_queue  # the driver's own learner
+        assert sampled > 4000, sampled
+        assert queue.dropped_steps > 0
+    finally:
+        algo.stop()
+
+
+def _updates(result) -> int:
+    return result.get("learners", {}).get("__all_modules__", {}).get("num_learner_updates", 0)
+
+
+def _filter_stats(state):
+    (filt,) = (v for k, v in state["env_to_module_connector"].items() if "MeanStdFilter" in k)
+    (agent,) = filt.values()
+    return [(rs["num_pushes"], str(rs["mean_array"]), str(rs["sum_sq_diff_array"])) for rs in agent["running_stats"]]
+
+
+def _remote_filter_stats(algo):
+    states = algo.env_runner_group.foreach_env_runner(
+        lambda r: r.get_state(components="env_to_module_connector"), local_env_runner=False
+    )
+    return [_filter_stats(s) for s in states]
+
+
+@pytest.mark.parametrize("into", ["new algorithm", "running algorithm"])
+def test_observation_filter_is_restored_into_remote_runners(ray_local, tmp_path, into):
+    from ray.rllib.algorithms.vtrace_ppo import Algorithm
+
+    config = small_config(normalize_observations=True).env_runners(num_env_runners=2)
+    algo = config.build_algo()
+    try:
+        train_until(algo, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 2000)
+        checkpoint = algo.save_to_path(str(tmp_path / "ckpt"))
+        expected = _filter_stats(algo.env_runner.get_state(components="env_to_module_connector"))
+    finally:
+        algo.stop()
+    assert expected[0][0] > 1000  # the filter has seen the samples
+
+    if into == "new algorithm":
+        restored = Algorithm.from_checkpoint(checkpoint)
+    else:  # a live algorithm whose runners have statistics of their own
+        restored = config.build_algo()
+        train_until(restored, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 3000)
+        for _ in range(3):  # while its learner thread trains (a restore under autograd used to kill it)
+            restored.restore_from_path(checkpoint)
+            restored.train()
+        restored.restore_from_path(checkpoint)
+    try:
+        assert _remote_filter_stats(restored) == [expected, expected]
+        server = restored._env_runner_state_server
+        if server is not None:  # what runners pull next is the restored state, not the pre-restore one
+            import ray
+
+            assert _filter_stats(ray.get(server.pull.remote())) == expected
+        before = _updates(restored.train())
+        after = _updates(train_until(restored, lambda r: _updates(r) > before, max_iters=20))
+        assert after > before  # and training goes on from it
+        assert restored.learner_group._learner._learner_thread.is_alive()
+    finally:
+        restored.stop()
+
+
+def test_tune_runs_the_registered_trainable(ray_local, tmp_path):
+    from ray import tune
+
+    config = small_config()
+    tuner = tune.Tuner(
+        "VTracePPO",
+        param_space=config,
+        run_config=tune.RunConfig(stop={"training_iteration": 2}, storage_path=str(tmp_path), verbose=0),
+    )
+    results = tuner.fit()
+    assert results.num_errors == 0
+    assert results[0].metrics["training_iteration"] == 2
+
+
+@pytest.mark.parametrize("env_config", [{"discrete_controls": True}, {"camera": True, "camera_size": 16}])
+def test_driving_dict_spaces_train(ray_local, env_config):
+    import envs  # noqa: F401
+
+    algo = small_config("Driving-v0", env_config).build_algo()
+    try:
+        result = train_until(algo, lambda r: "policy_loss" in learner(r))
+        assert np.isfinite(learner(result)["policy_loss"])
+    finally:
+        algo.stop()
+
+
+def test_minibatches_of_whole_rows_train(ray_local):
+    algo = small_config(minibatch_size=64, num_epochs=2).build_algo()
+    try:
+        result = train_until(algo, lambda r: "policy_loss" in learner(r))
+        assert np.isfinite(learner(result)["policy_loss"]) and np.isfinite(learner(result)["vf_loss"])
+    finally:
+        algo.stop()
+
+
+def test_kl_penalty_coefficient_adapts(ray_local):
+    algo = small_config(use_kl_loss=True, kl_coeff=0.2, kl_target=1e-6).build_algo()
+    try:
+        result = train_until(algo, lambda r: learner(r).get("kl_coeff", 0.2) > 0.2)
+        assert learner(result)["kl_coeff"] > 0.2  # measured KL far above the tiny target: β grows
+    finally:
+        algo.stop()
+
+
+@pytest.mark.parametrize("num_learners", [0, 1])
+def test_redis_samples_reach_the_drivers_learner_by_reference_and_remote_learners_by_ref(
+    ray_local, monkeypatch, num_learners
+):
+    import ray
+
+    from algorithms.vtrace_ppo import VTracePPO
+    from algorithms.vtrace_ppo.learner import InProcessEpisodes
+    from tests.redis_server import RedisServer
+
+    handed = []
+    sample = VTracePPO._sample_and_get_connector_states
+
+    def spy(self):
+        out = sample(self)
+        handed.extend(InProcessEpisodes if isinstance(r, InProcessEpisodes) else type(r) for r in out[0])
+        return out
+
+    monkeypatch.setattr(VTracePPO, "_sample_and_get_connector_states", spy)
+    with RedisServer() as server:
+        config = small_config(sample_queue=server.url, redis_key_prefix=f"learners-{num_learners}")
+        algo = config.learners(num_learners=num_learners).build_algo()
+        try:
+            result = train_until(algo, lambda r: _updates(r) >= 3)
+        finally:
+            algo.stop()
+    assert _updates(result) >= 3
+    assert result["sample_queue"]["num_env_steps_received"] > 0
+    assert handed and set(handed) == {InProcessEpisodes if num_learners == 0 else ray.ObjectRef}
+    assert np.isfinite(learner(result)["policy_loss"])
