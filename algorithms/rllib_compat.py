@@ -279,3 +279,7 @@ class MeanStdFilterInternals:
     @property
     def updates_stats(self) -> bool:
         return self._update_stats
+
+    def freeze_stats(self) -> None:
+        """Normalise with the statistics as they are, without taking in new observations (inference)."""
+        self._update_stats = False

@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
+from typing import NoReturn
 
 from app.evaluate import VIDEO_SUFFIXES
 from app.experiment import Experiment, UsageError, parse_overrides
 from app.placement import PLACEMENTS
 from app.presets import PRESETS
 from app.tune_search import DISTRIBUTIONS, SCHEDULERS
+
+EXPORT_FORMATS = ("onnx", "torchscript")  # app.policy.export.FORMATS, without importing torch here
 
 TRAIN_EXAMPLES = """examples:
   drover train --env Spider-v0 --stop-time-s 540
@@ -29,17 +33,33 @@ TUNE_EXAMPLES = """examples:
 EVALUATE_EXAMPLES = """examples:
   drover evaluate --checkpoint runs/spider/checkpoints/final --episodes 10 --deterministic
   drover evaluate --checkpoint runs/driving/checkpoints/final --video runs/driving/drive.mp4
+  drover evaluate --policy runs/spider/policy.onnx --episodes 10
+"""
+
+EXPORT_EXAMPLES = """examples:
+  drover export --checkpoint runs/spider/checkpoints/final --out runs/spider/policy.onnx
+  drover export --checkpoint runs/spider/checkpoints/final --format torchscript --out runs/spider/policy.pt
+  drover export --checkpoint runs/spider/checkpoints/final --stochastic --out runs/spider/policy-sampling.onnx
+"""
+
+SERVE_EXAMPLES = """examples:
+  drover serve --checkpoint runs/spider/policy.onnx --port 8000
+  curl -s -X POST http://127.0.0.1:8000/act -d '{"observation": [0.1, 0.2, ...]}'
+  drover serve --checkpoint runs/spider/checkpoints/final      # exports to ONNX first
 """
 
 
 class _Parser(argparse.ArgumentParser):
-    def error(self, message: str) -> None:  # one line, exit 2
+    def error(self, message: str) -> NoReturn:  # one line, exit 2
         self.exit(2, f"drover: error: {message}\n")
 
 
-def _number(name: str, kind: type, minimum: float, inclusive: bool = True):
-    """An argparse type: ``kind`` (int or float) at least (or above) ``minimum``, else a one-line error."""
+def _number(name: str, kind: type, minimum: float, inclusive: bool = True, maximum: float | None = None):
+    """An argparse type: a finite ``kind`` (int or float) at least (or above) ``minimum`` and at most
+    ``maximum``, else a one-line error."""
     bound = f">= {minimum}" if inclusive else f"> {minimum}"
+    if maximum is not None:
+        bound += f" and <= {maximum}"
     expected = f"expected {'an integer' if kind is int else 'a number'} {bound}"
 
     def parse(text: str):
@@ -47,7 +67,9 @@ def _number(name: str, kind: type, minimum: float, inclusive: bool = True):
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{name} {text!r}: {expected}") from None
-        if value < minimum or (value == minimum and not inclusive):
+        if not math.isfinite(value) or value < minimum or (value == minimum and not inclusive):
+            raise argparse.ArgumentTypeError(f"{name} {text!r}: {expected}")
+        if maximum is not None and value > maximum:
             raise argparse.ArgumentTypeError(f"{name} {text!r}: {expected}")
         return value
 
@@ -151,13 +173,53 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--resume", action="store_true", help="continue the interrupted search stored in --output")
 
     e = sub.add_parser("evaluate", help="evaluate a checkpoint", epilog=EVALUATE_EXAMPLES, formatter_class=raw)
-    e.add_argument("--checkpoint", type=Path, required=True, help="checkpoint directory written by drover train")
+    source = e.add_mutually_exclusive_group(required=True)
+    source.add_argument("--checkpoint", type=Path, help="checkpoint directory written by drover train")
+    source.add_argument("--policy", type=_onnx_path, help="exported policy FILE.onnx (drover export)")
     e.add_argument("--episodes", type=_number("--episodes", int, 1), default=5)
     e.add_argument("--video", type=_video_path, help="record the first episode to FILE.mp4 or FILE.gif")
     e.add_argument("--deterministic", action="store_true", help="take the mean / most likely action")
     e.add_argument("--seed", type=int, default=0, help="seed of the first episode (then +1 per episode)")
     e.add_argument("--output", type=Path, help="JSON report (default: CHECKPOINT/../evaluation.json)")
+
+    x = sub.add_parser(
+        "export", help="export a policy to ONNX or TorchScript", epilog=EXPORT_EXAMPLES, formatter_class=raw
+    )
+    x.add_argument("--checkpoint", type=Path, required=True, help="checkpoint directory written by drover train")
+    x.add_argument("--format", choices=EXPORT_FORMATS, default="onnx")
+    x.add_argument("--out", type=Path, required=True, help="the file to write (its sidecar: FILE.json)")
+    x.add_argument(
+        "--stochastic",
+        action="store_true",
+        help="sample actions from a noise input (for an external actor); default: deterministic",
+    )
+
+    v = sub.add_parser("serve", help="serve a policy over HTTP (Ray Serve)", epilog=SERVE_EXAMPLES, formatter_class=raw)
+    v.add_argument("--checkpoint", type=Path, required=True, help="checkpoint directory or exported FILE.onnx")
+    v.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
+    v.add_argument("--port", type=_number("--port", int, 1, maximum=65535), default=8000)
+    v.add_argument(
+        "--max-batch-size",
+        type=_number("--max-batch-size", int, 1, maximum=4096),
+        default=64,
+        help="observations per batched onnxruntime call",
+    )
+    v.add_argument(
+        "--batch-wait-ms",
+        type=_number("--batch-wait-ms", float, 0.0, maximum=1000.0),
+        default=2.0,
+        help="how long a batch waits for more requests",
+    )
     return parser
+
+
+def _onnx_path(text: str) -> Path:
+    path = Path(text)
+    if path.suffix != ".onnx":
+        raise argparse.ArgumentTypeError(f"--policy {text!r}: expected a FILE.onnx written by drover export")
+    if not path.is_file() or not path.with_name(path.name + ".json").is_file():
+        raise argparse.ArgumentTypeError(f"--policy {text!r}: no such file, or no sidecar {path.name}.json beside it")
+    return path
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -195,15 +257,35 @@ def main(argv: list[str] | None = None) -> int:
                 f"checkpoint {summary.get('checkpoint')} ({args.output / 'best_config.json'})"
             )
         elif args.command == "evaluate":
-            from app.evaluate import check_checkpoint, evaluate, format_report
+            from app.evaluate import evaluate, format_report
+            from app.policy.export import check_checkpoint
 
-            check_checkpoint(args.checkpoint)
-            report = evaluate(args.checkpoint, args.episodes, args.deterministic, args.video, args.seed)
-            output = args.output or args.checkpoint.parent / "evaluation.json"
+            if args.checkpoint is not None:
+                check_checkpoint(args.checkpoint)
+            report = evaluate(args.checkpoint, args.episodes, args.deterministic, args.video, args.seed, args.policy)
+            output = args.output or (args.checkpoint or args.policy).parent / "evaluation.json"
             output.parent.mkdir(parents=True, exist_ok=True)
             output.write_text(json.dumps(report, indent=2, default=str))
             print(format_report(report))
             print(f"report: {output}")
+        elif args.command == "export":
+            from app.policy.export import check_checkpoint, export_policy, sidecar_path
+
+            check_checkpoint(args.checkpoint)
+            spec = export_policy(args.checkpoint, args.format, args.out, deterministic=not args.stochastic)
+            print(f"exported {spec['env']} policy: {args.out} (sidecar {sidecar_path(args.out)})")
+        elif args.command == "serve":
+            from app.policy.export import check_checkpoint
+            from app.policy.serve import serve_policy
+
+            if args.checkpoint.suffix == ".onnx":
+                _onnx_path(str(args.checkpoint))
+            else:
+                check_checkpoint(args.checkpoint)
+            serve_policy(args.checkpoint, args.host, args.port, args.max_batch_size, args.batch_wait_ms / 1000.0)
+    except argparse.ArgumentTypeError as err:
+        print(f"drover: error: {err}", file=sys.stderr)
+        return 2
     except UsageError as err:
         print(f"drover: error: {err}", file=sys.stderr)
         return 2

@@ -1,9 +1,10 @@
 """``drover evaluate``: run a checkpointed policy for N episodes, report per-env figures, render a video.
 
 No Ray cluster is started: the RLModule, the env-to-module connectors (with the observation filter's
-statistics) and the module-to-env connectors are loaded from the checkpoint as RLlib's
+statistics, frozen) and the module-to-env connectors are loaded from the checkpoint as RLlib's
 ``policy inference with connectors`` recipe does, and the env is built from the
-``drover_experiment.json`` that ``drover train`` writes beside every checkpoint.
+``drover_experiment.json`` that ``drover train`` writes beside every checkpoint. An exported policy
+(``--policy FILE.onnx``, see ``app.policy``) runs with onnxruntime, the env built from its sidecar.
 
 Per-env figures:
 - every env: return and episode length (mean and std);
@@ -14,25 +15,16 @@ Per-env figures:
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, SupportsFloat, cast
 
 import numpy as np
+import numpy.typing as npt
 
-from app.experiment import EXPERIMENT_FILE, UsageError
+from app.experiment import UsageError
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
-
-
-def check_checkpoint(path: Path) -> dict[str, Any]:
-    """The experiment a checkpoint belongs to; UsageError (one line) if ``path`` is not one of ours."""
-    if not (path / "rllib_checkpoint.json").exists():
-        raise UsageError(f"--checkpoint {str(path)!r}: not an RLlib checkpoint directory (no rllib_checkpoint.json)")
-    if not (path / EXPERIMENT_FILE).exists():
-        raise UsageError(f"--checkpoint {str(path)!r}: no {EXPERIMENT_FILE} (was it written by drover train?)")
-    return json.loads((path / EXPERIMENT_FILE).read_text())
 
 
 class EpisodeStats:
@@ -49,7 +41,7 @@ class EpisodeStats:
         self.crashed = False
         self.distance = 0.0
 
-    def step(self, reward: float, info: dict[str, Any]) -> None:
+    def step(self, reward: SupportsFloat, info: dict[str, Any]) -> None:
         self.ret += float(reward)
         self.length += 1
         if "x_position" in info:
@@ -98,91 +90,132 @@ def aggregate(env_name: str, episodes: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+class _CheckpointActor:
+    """Acts with a checkpoint's RLModule through its env-to-module / module-to-env connectors, keeping the
+    episode the connectors read (the observation filter's statistics frozen)."""
+
+    def __init__(self, checkpoint: Path, deterministic: bool) -> None:
+        from app.policy.export import load_checkpoint
+
+        self.policy = load_checkpoint(checkpoint)
+        for piece in self.policy.env_to_module.connectors:
+            if hasattr(piece, "freeze_stats"):
+                piece.freeze_stats()
+        self.explore = not deterministic
+        self.experiment = self.policy.experiment
+
+    def reset(self, env: Any, obs: Any, info: dict[str, Any]) -> None:
+        from ray.rllib.env.single_agent_episode import SingleAgentEpisode
+
+        self.episode = SingleAgentEpisode(
+            observations=[obs], infos=[info], observation_space=env.observation_space, action_space=env.action_space
+        )
+        self.shared: dict[str, Any] = {}
+
+    def act(self) -> Any:
+        import torch
+        from ray.rllib.core.columns import Columns
+
+        module, episodes = self.policy.module, [self.episode]
+        batch = self.policy.env_to_module(
+            episodes=episodes, rl_module=module, explore=self.explore, shared_data=self.shared
+        )
+        with torch.no_grad():
+            out = module.forward_exploration(batch) if self.explore else module.forward_inference(batch)
+        out = self.policy.module_to_env(
+            batch=out, episodes=episodes, rl_module=module, explore=self.explore, shared_data=self.shared
+        )
+        self._action = out.pop(Columns.ACTIONS)[0]
+        self._extra = {k: v[0] for k, v in out.items() if k != Columns.ACTIONS_FOR_ENV}
+        return out.get(Columns.ACTIONS_FOR_ENV, [self._action])[0]
+
+    def observe(self, obs: Any, reward: float, info: dict[str, Any], terminated: bool, truncated: bool) -> None:
+        self.episode.add_env_step(
+            obs,
+            self._action,
+            reward,
+            infos=info,
+            terminated=terminated,
+            truncated=truncated,
+            extra_model_outputs=self._extra,
+        )
+
+
+class _ExportedActor:
+    """Acts with an exported ONNX policy (``drover export``): raw observation in, env action out."""
+
+    def __init__(self, path: Path, deterministic: bool, seed: int) -> None:
+        from app.policy.onnx_policy import OnnxPolicy
+
+        self.policy = OnnxPolicy(path)
+        self.deterministic = deterministic
+        self.rng = np.random.default_rng(seed)
+        self.experiment = {"env": self.policy.spec["env"], "env_config": self.policy.spec["env_config"]}
+
+    def reset(self, env: Any, obs: Any, info: dict[str, Any]) -> None:
+        self.obs = obs
+
+    def act(self) -> Any:
+        return self.policy.act([self.obs], self.rng, self.deterministic)[0]
+
+    def observe(self, obs: Any, reward: float, info: dict[str, Any], terminated: bool, truncated: bool) -> None:
+        self.obs = obs
+
+
 def evaluate(
-    checkpoint: Path,
+    checkpoint: Path | None,
     episodes: int = 5,
     deterministic: bool = False,
     video: Path | None = None,
     seed: int = 0,
+    policy: Path | None = None,
 ) -> dict[str, Any]:
-    """Roll out ``episodes`` episodes; the first one is recorded to ``video`` when given."""
+    """Roll out ``episodes`` episodes of a checkpoint (or of an exported ``policy`` file); the first one is
+    recorded to ``video`` when given."""
     import gymnasium as gym
-    import torch
-    from ray.rllib.connectors.env_to_module import EnvToModulePipeline
-    from ray.rllib.connectors.module_to_env import ModuleToEnvPipeline
-    from ray.rllib.core import (
-        COMPONENT_ENV_RUNNER,
-        COMPONENT_ENV_TO_MODULE_CONNECTOR,
-        COMPONENT_LEARNER,
-        COMPONENT_LEARNER_GROUP,
-        COMPONENT_MODULE_TO_ENV_CONNECTOR,
-        COMPONENT_RL_MODULE,
-        DEFAULT_MODULE_ID,
-    )
-    from ray.rllib.core.columns import Columns
-    from ray.rllib.core.rl_module.rl_module import RLModule
-    from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 
     import envs  # noqa: F401  (registers Spider-v0 / Driving-v0)
 
-    checkpoint = checkpoint.resolve()  # RLlib reads relative paths as URIs
-    spec = check_checkpoint(checkpoint)
-    env_name = spec["env"]
-    runner_dir = checkpoint / COMPONENT_ENV_RUNNER
-    env_to_module = EnvToModulePipeline.from_checkpoint(runner_dir / COMPONENT_ENV_TO_MODULE_CONNECTOR)
-    module_to_env = ModuleToEnvPipeline.from_checkpoint(runner_dir / COMPONENT_MODULE_TO_ENV_CONNECTOR)
-    module_dir = checkpoint / COMPONENT_LEARNER_GROUP / COMPONENT_LEARNER / COMPONENT_RL_MODULE / DEFAULT_MODULE_ID
-    module = RLModule.from_checkpoint(module_dir)
-    module.eval()
-
-    env = gym.make(env_name, render_mode="rgb_array" if video else None, **spec["env_config"])
+    if (checkpoint is None) == (policy is None):
+        raise UsageError("give one of --checkpoint DIR or --policy FILE.onnx")
+    actor: _CheckpointActor | _ExportedActor
+    if checkpoint is not None:
+        checkpoint = checkpoint.resolve()
+        actor = _CheckpointActor(checkpoint, deterministic)
+    else:
+        assert policy is not None
+        actor = _ExportedActor(policy, deterministic, seed)
+    env_name = actor.experiment["env"]
+    env = gym.make(env_name, render_mode="rgb_array" if video else None, **actor.experiment["env_config"])
     fps = int(env.metadata.get("render_fps", 30))
     dt = float(getattr(env.unwrapped, "dt", 1.0 / fps))  # seconds per env step
     frame_every = max(1, round(1.0 / (dt * fps)))
-    frames: list[np.ndarray] = []
+    frames: list[npt.ArrayLike] = []
     results = []
     for index in range(episodes):
         obs, info = env.reset(seed=seed + index)
-        episode = SingleAgentEpisode(
-            observations=[obs], infos=[info], observation_space=env.observation_space, action_space=env.action_space
-        )
+        actor.reset(env, obs, info)
         stats = EpisodeStats(env_name, dt)
         stats.x0 = info.get("x_position", 0.0)
         terminated = truncated = False
-        shared: dict[str, Any] = {}
         while not (terminated or truncated):
-            batch = env_to_module(episodes=[episode], rl_module=module, explore=not deterministic, shared_data=shared)
-            with torch.no_grad():
-                out = module.forward_inference(batch) if deterministic else module.forward_exploration(batch)
-            out = module_to_env(
-                batch=out, episodes=[episode], rl_module=module, explore=not deterministic, shared_data=shared
-            )
-            action = out.pop(Columns.ACTIONS)[0]
-            action_for_env = out.pop(Columns.ACTIONS_FOR_ENV, [action])[0]
-            obs, reward, terminated, truncated, info = env.step(action_for_env)
-            episode.add_env_step(
-                obs,
-                action,
-                reward,
-                infos=info,
-                terminated=terminated,
-                truncated=truncated,
-                extra_model_outputs={k: v[0] for k, v in out.items()},
-            )
+            obs, reward, terminated, truncated, info = env.step(actor.act())
+            actor.observe(obs, float(reward), info, terminated, truncated)
             stats.step(reward, info)
             if video and index == 0 and (stats.length - 1) % frame_every == 0:
-                frames.append(env.render())
+                frames.append(cast(np.ndarray, env.render()))  # an RGB array: render_mode="rgb_array"
         results.append(stats.summary(bool(terminated)))
     env.close()
     report = aggregate(env_name, results)
-    report.update({"checkpoint": str(checkpoint), "deterministic": deterministic})
+    source = {"checkpoint": str(checkpoint)} if checkpoint is not None else {"policy": str(policy)}
+    report.update({**source, "deterministic": deterministic})
     if video:
         write_video(video, frames, fps=min(fps, round(1.0 / (dt * frame_every))))
         report["video"] = str(video)
     return report
 
 
-def write_video(path: Path, frames: list[np.ndarray], fps: int) -> None:
+def write_video(path: Path, frames: list[npt.ArrayLike], fps: int) -> None:
     import imageio.v2 as imageio
 
     path.parent.mkdir(parents=True, exist_ok=True)

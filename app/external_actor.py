@@ -11,6 +11,10 @@ the learner trains on them alongside the Ray env runners' samples. Weights are r
     drover train --env Spider-v0 --sample-queue redis://:$REDIS_PASSWORD@127.0.0.1:6379/0
     python -m app.external_actor --sample-queue redis://:$REDIS_PASSWORD@127.0.0.1:6379/0
 
+With ``--policy FILE.onnx`` (``drover export --stochastic``) it acts with the exported file instead of the
+published weights, still pushing trajectories with their behaviour log-probabilities
+(``app.policy.exported_sampler`` says what is taken from the graph for V-trace).
+
 Ctrl-C / SIGTERM stops it after the current ``sample()`` call.
 """
 
@@ -22,6 +26,7 @@ import signal
 import socket
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 from app.cli import _number, _Parser
@@ -69,15 +74,17 @@ def run(
     num_envs: int | None = None,
     wait_s: float = 300.0,
     report_every_s: float = 5.0,
+    policy: Path | None = None,
 ) -> dict[str, Any]:
-    """Sample until ``max_steps`` env steps (or a signal); returns a summary."""
+    """Sample until ``max_steps`` env steps (or a signal); returns a summary. With ``policy`` (a stochastic
+    ``drover export``), act with that file instead of the published weights (``app.policy.exported_sampler``)."""
     import envs  # noqa: F401  (registers Spider-v0 / Driving-v0)
     from algorithms.sampling.env_runner import VectorEnvRunner
     from algorithms.transport.redis_queue import RedisSampleQueue
     from algorithms.transport.trajectory_codec import encode_episodes
 
     queue = RedisSampleQueue(url, prefix=prefix)
-    stop = {"signal": None}
+    stop: dict[str, str | None] = {"signal": None}
 
     def handle(signum, frame):
         stop["signal"] = signal.Signals(signum).name
@@ -94,16 +101,30 @@ def run(
         return {"env_steps": 0, "stopped": stop["signal"]}
 
     spec = message["experiment"]
-    runner = VectorEnvRunner(config=config_from_runner_spec(spec, num_envs))
-    runner.set_state(_runner_state(message))
-    version = int(message["weights_version"])
+    runner: Any
+    if policy is None:
+        runner = VectorEnvRunner(config=config_from_runner_spec(spec, num_envs))
+        runner.set_state(_runner_state(message))
+        version = int(message["weights_version"])
+    else:
+        from app.policy.exported_sampler import ExportedPolicySampler
+
+        runner = ExportedPolicySampler(
+            policy, num_envs or spec["num_envs_per_env_runner"], spec["rollout_fragment_length"]
+        )
+        if runner.policy.spec["env"] != spec["env"]:
+            runner.stop()
+            raise ValueError(
+                f"--policy {policy}: exported for {runner.policy.spec['env']}, the learner trains {spec['env']}"
+            )
+        version = runner.version
     source = f"external:{socket.gethostname()}:{os.getpid()}"
     steps = dropped = 0
     start = last_report = time.monotonic()
     print(f"external actor: {spec['env']}, weights v{version}, pushing to {queue.url}", flush=True)
     try:
         while stop["signal"] is None and (max_steps is None or steps < max_steps):
-            newer = queue.fetch_weights(newer_than=version)
+            newer = queue.fetch_weights(newer_than=version) if policy is None else None
             if newer is not None:
                 runner.set_state(_runner_state(newer))
                 version = int(newer["weights_version"])
@@ -139,6 +160,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--wait-s", type=_number("--wait-s", float, 0.0), default=300.0, help="how long to wait for the first weights"
     )
+    parser.add_argument("--policy", type=Path, help="act with this stochastic export (drover export --stochastic)")
     args = parser.parse_args(argv)
     from algorithms.transport.redis_queue import check_redis_url
 
@@ -147,7 +169,13 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"external_actor: error: --sample-queue: {err}", file=sys.stderr)
         return 2
-    summary = run(args.sample_queue, args.prefix, args.max_steps, args.num_envs, args.wait_s)
+    if args.policy is not None and not (args.policy.is_file() and args.policy.suffix == ".onnx"):
+        print(
+            f"external_actor: error: --policy {str(args.policy)!r}: expected a FILE.onnx written by drover export",
+            file=sys.stderr,
+        )
+        return 2
+    summary = run(args.sample_queue, args.prefix, args.max_steps, args.num_envs, args.wait_s, policy=args.policy)
     print(f"external actor: done, {summary['env_steps']:,} env steps pushed", flush=True)
     return 0
 

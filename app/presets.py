@@ -76,10 +76,9 @@ PRESETS: dict[str, dict[str, Preset]] = {
 
 
 # Spider: a 32 × 64 fragment is one whole batch, so a second queued sample request lets the runner go on
-# sampling while the driver collects the first without raising the policy lag (2.0 updates either way;
-# about +6 % env steps/s). On CartPole (two fragments per batch) it raised the lag from 1.5 to 2.5 and
-# the env steps to reach a return of 450 from 104–141k to 174–243k (and one run of four > 300k), so the
-# default stays at one request. (Both measured while the driver still waited on its learner thread.)
+# sampling while the driver collects the first, without raising the policy lag. With two fragments per
+# batch (CartPole) it raised the lag and the env steps to a return of 450, so the default stays at one
+# request (docs/performance-notes.md has the figures).
 PRESETS["Spider-v0"]["default"]["env_runners"]["max_requests_in_flight_per_env_runner"] = 2
 PRESETS["Driving-v0"]["discrete-controls"] = copy.deepcopy(PRESETS["Driving-v0"]["default"])
 PRESETS["Driving-v0"]["discrete-controls"]["env_config"]["discrete_controls"] = True

@@ -7,9 +7,12 @@ import csv
 import math
 import sys
 from pathlib import Path
-from typing import TextIO
+from typing import TYPE_CHECKING, Any, TextIO
 
 from app.metrics import IterationMetrics
+
+if TYPE_CHECKING:
+    from rich.progress import Progress, TaskID
 
 
 def format_eta(seconds: float) -> str:
@@ -37,11 +40,11 @@ class ProgressWriter:
     def __init__(self, output: Path, total: float | None, stream: TextIO = sys.stdout) -> None:
         self.output = output
         self.stream = stream
-        self._csv_file = None
-        self._csv = None
-        self._tb = None
-        self._bar = None
-        self._task = None
+        self._csv_file: TextIO | None = None
+        self._csv: csv.DictWriter[str] | None = None
+        self._tb: Any = None  # a tensorboardX SummaryWriter
+        self._bar: Progress | None = None
+        self._task: TaskID | None = None
         try:
             from tensorboardX import SummaryWriter
 
@@ -64,6 +67,7 @@ class ProgressWriter:
             if new:
                 self._csv.writeheader()
         self._csv.writerow(row)
+        assert self._csv_file is not None  # opened with self._csv
         self._csv_file.flush()
         if self._tb is not None:
             for key, value in row.items():
@@ -72,6 +76,7 @@ class ProgressWriter:
             self._tb.flush()
         line = progress_line(m, eta_s)
         if self._bar is not None:
+            assert self._task is not None  # added with self._bar
             self._bar.update(self._task, description=line, completed=completed)
         else:
             print(line, file=self.stream, flush=True)

@@ -65,7 +65,7 @@ class _StopSignal:
 
     def __init__(self) -> None:
         self.received: str | None = None
-        self._previous = {}
+        self._previous: dict[signal.Signals, Any] = {}
 
     def __enter__(self) -> _StopSignal:
         for sig in (signal.SIGINT, signal.SIGTERM):

@@ -225,7 +225,7 @@ def run_search(
         )
     grid = tuner.fit()
     rows = []
-    for result in grid:
+    for result in grid:  # type: ignore[attr-defined]  # Ray's ResultGrid iterates via __getitem__/__len__
         history = result.metrics_dataframe
         returns = history[METRIC].dropna() if history is not None and METRIC in history else []
         runners = (result.metrics or {}).get("env_runners", {})

@@ -8,8 +8,7 @@ three things that cost time on every vector step and change nothing are skipped:
   RLlib's runner splits it straight back into one dict per sub-env (``DictInfoToList``), which is what
   its episodes store. ``ListInfoSyncVectorEnv`` keeps the list of per-env dicts as the sub-envs return
   them and ``ListInfos`` hands it over unchanged: ``infos[i]`` is sub-env ``i``'s own info dict.
-  On Spider-v0 (nested reward terms) ``DictInfoToList`` alone took ~6 % of the runner's time. Only for the
-  plain ``SyncVectorEnv`` with next-step autoreset (RLlib's mode, where every step and reset gives
+  Only for the plain ``SyncVectorEnv`` with next-step autoreset (RLlib's mode, where every step and reset gives
   exactly one info dict per sub-env); other vector envs keep RLlib's wrapper.
 - **Episode callbacks nobody registered.** RLlib builds a keyword dict and dispatches
   ``on_episode_step`` for every sub-env on every step, also when every callback is RLlib's no-op; the
@@ -22,12 +21,10 @@ three things that cost time on every vector step and change nothing are skipped:
   ``_sample`` normalises the vector env's observation batch once, appends row ``i`` to episode ``i``
   and hands the same batch to the module: RLlib's loop otherwise, for ``num_timesteps`` sampling with
   the module's actions (whole episodes, random actions and other pipelines use RLlib's ``_sample``).
-  Spider-v0, 32 envs, in training: +5–7 % env steps/s.
 
-A runner in its own Ray actor process also calls ``gc.freeze()`` once set up: the ~450k objects the
-imports and set-up made (torch, Ray, MuJoCo) leave the collector's generations, so a full collection
-scans only what sampling made (Spider-v0, 32 envs, measured alone: full collections 1.5 % of the
-runner's time before, 0.3 % after).
+A runner in its own Ray actor process also calls ``gc.freeze()`` once set up: the objects the imports
+and set-up made (torch, Ray, MuJoCo) leave the collector's generations, so a full collection scans only
+what sampling made. What each of these is worth: ``docs/performance-notes.md``.
 """
 
 from __future__ import annotations

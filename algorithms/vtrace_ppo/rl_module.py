@@ -162,6 +162,16 @@ class ActorCriticModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
         return {Columns.ACTION_DIST_INPUTS: self._dist_inputs(batch[Columns.OBS])}
 
     @override(RLModule)
+    def _forward_inference(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
+        """Distribution inputs plus the deterministic action (Gaussian mean, most likely category), so that
+        RLlib's ``GetActions`` does not compute it: for a product distribution (Dict/Tuple actions) it fails
+        on the log-probability of the deterministic action."""
+        with torch.no_grad():
+            inputs = self._dist_inputs(batch[Columns.OBS])
+            action = self._dist_cls.from_logits(inputs).to_deterministic().sample()
+        return {Columns.ACTION_DIST_INPUTS: inputs, Columns.ACTIONS: action}
+
+    @override(RLModule)
     def forward_exploration(self, batch: dict[str, Any], **kwargs) -> dict[str, Any]:
         """RLlib's, without the ``eval()``/``train()`` switch around every call: the module has no
         dropout or batch-norm, and the switch walks the module tree twice per env step."""

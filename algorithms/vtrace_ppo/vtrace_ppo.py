@@ -97,7 +97,8 @@ class VTracePPOConfig(IMPALAConfig):
             error = setting.error(getattr(self, setting.name))
             if error is not None:
                 if setting.name == "sample_queue":  # never echo a URL: it may hold a password
-                    error = f"sample_queue is a {type(self.sample_queue).__name__}; allowed values: {setting.allowed}"
+                    kind = type(self.sample_queue).__name__
+                    error = f"sample_queue is a {kind}; allowed values: {setting.allowed_text}"
                 raise ValueError(error)
         T = self.get_rollout_fragment_length() if self.rollout_fragment_length != "auto" else None
         if self.minibatch_size is not None and not (

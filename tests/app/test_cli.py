@@ -95,6 +95,7 @@ def _drover(args: list[str], **kwargs) -> subprocess.Popen:
     )
 
 
+@pytest.mark.slow
 def test_short_training_run_writes_results(tmp_path):
     out = tmp_path / "run"
     proc = _drover(
@@ -138,6 +139,7 @@ def test_short_training_run_writes_results(tmp_path):
     assert any((out / "tensorboard").iterdir())
 
 
+@pytest.mark.slow
 def test_sigterm_saves_a_final_checkpoint_and_exits_cleanly(tmp_path):
     out = tmp_path / "run"
     proc = _drover(

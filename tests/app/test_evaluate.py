@@ -55,6 +55,7 @@ def _checkpoint(tmp_path, env: str, env_config: dict) -> str:
         algo.stop()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "env,env_config,video,keys",
     [

@@ -1,43 +1,82 @@
-"""DropOldestQueue: bounded, evicts the oldest, counts what it dropped, get blocks without polling."""
+"""DropOldestQueue: bounded, evicts the oldest, counts what it dropped, get blocks without polling.
+
+Nothing here can hang: a call that might block runs in a daemon thread with a deadline (or with
+``get(timeout=...)``), and every test has a 10 s timeout besides.
+"""
 
 from __future__ import annotations
 
+import queue
 import threading
 import time
+from collections.abc import Callable
+from typing import Any
 
 import pytest
 
 from algorithms.transport.learner_queue import DropOldestQueue
 
+pytestmark = pytest.mark.timeout(10)
+
+DEADLINE_S = 2.0
+
+
+def finishes_within(fn: Callable[[], Any], seconds: float = DEADLINE_S) -> tuple[bool, Any]:
+    """Run ``fn`` in a daemon thread: (whether it returned within ``seconds``, what it returned)."""
+    out: list[Any] = []
+    worker = threading.Thread(target=lambda: out.append(fn()), daemon=True)
+    worker.start()
+    worker.join(timeout=seconds)
+    return not worker.is_alive(), out[0] if out else None
+
 
 def test_put_never_blocks_and_evicts_oldest():
     q = DropOldestQueue(maxsize=3, size_of=lambda item: item[1])
-    for i in range(5):
-        q.put((i, 10))
+
+    def fill():
+        for i in range(5):
+            q.put((i, 10))
+
+    finished, _ = finishes_within(fill)
+    assert finished, "put() blocked on a full queue instead of evicting the oldest item"
     assert q.qsize() == 3
-    assert [q.get()[0] for _ in range(3)] == [2, 3, 4]
+    assert [q.get(timeout=1)[0] for _ in range(3)] == [2, 3, 4]
+    assert q.empty()
     assert q.dropped_items == 2 and q.dropped_steps == 20
 
 
 def test_get_blocks_until_put():
     q = DropOldestQueue(maxsize=2, size_of=lambda item: 1)
     got = []
-    consumer = threading.Thread(target=lambda: got.append(q.get()))
+    consumer = threading.Thread(target=lambda: got.append(q.get(timeout=5)), daemon=True)
     consumer.start()
     time.sleep(0.1)
-    assert not got
+    assert not got and consumer.is_alive()  # get() waits for an item
     q.put("batch")
-    consumer.join(timeout=2)
+    consumer.join(timeout=DEADLINE_S)
+    assert not consumer.is_alive(), "get() did not wake up when an item was put"
     assert got == ["batch"]
+
+
+def test_get_with_timeout_on_an_empty_queue_raises_empty():
+    q = DropOldestQueue(maxsize=2, size_of=lambda item: 1)
+    start = time.monotonic()
+    with pytest.raises(queue.Empty):
+        q.get(timeout=0.2)
+    assert 0.15 <= time.monotonic() - start < DEADLINE_S
 
 
 def test_task_done_accounting_survives_eviction():
     q = DropOldestQueue(maxsize=1, size_of=lambda item: 1)
     q.put("a")
-    q.put("b")
-    q.get()
+    q.put("b")  # evicts "a"
+    assert q.get(timeout=1) == "b"
     q.task_done()
-    q.join()  # returns: the evicted item does not count as unfinished
+    assert q.unfinished_tasks == 0
+    finished, _ = finishes_within(q.join)
+    assert finished, "join() blocked: the evicted item was still counted as unfinished"
+    with pytest.raises(ValueError, match="task_done"):  # and no task is left to finish
+        q.task_done()
 
 
 def test_rejects_bad_size():
@@ -51,3 +90,5 @@ def test_on_drop_sees_each_evicted_item():
     for i in range(5):
         q.put(i)
     assert dropped == [0, 1, 2]
+    assert q.dropped_items == 3 and q.dropped_steps == 3
+    assert [q.get(timeout=1) for _ in range(2)] == [3, 4]

@@ -5,6 +5,8 @@ from __future__ import annotations
 import pytest
 
 from algorithms import VTracePPO, VTracePPOConfig
+from algorithms.transport.redis_env_runner import RedisEnvRunner
+from algorithms.vtrace_ppo.settings import ADDED_TRAINING, BY_NAME, SETTINGS, markdown_table
 
 
 def base() -> VTracePPOConfig:
@@ -52,23 +54,89 @@ def test_bad_model_config_is_caught_at_validation():
         base().rl_module(model_config={"hiddens": [8]}).validate()
 
 
-def test_every_new_knob_reaches_the_config():
-    config = base().training(
-        vtrace_clip_c_threshold=0.9,
-        clip_param=0.3,
-        use_kl_loss=True,
-        kl_coeff=0.5,
-        kl_target=0.02,
-        normalize_advantages=False,
-        normalize_values=False,
-        value_norm_beta=0.05,
-        max_policy_lag=3,
-        normalize_observations=True,
-        lambda_=0.9,
-    )
+# A valid value other than the default for every setting ``training()`` adds.
+NON_DEFAULT = {
+    "lambda_": 0.9,
+    "vtrace_clip_c_threshold": 0.9,
+    "clip_param": 0.3,
+    "use_kl_loss": True,
+    "kl_coeff": 0.5,
+    "kl_target": 0.02,
+    "normalize_advantages": False,
+    "normalize_values": False,
+    "value_norm_beta": 0.05,
+    "max_policy_lag": 3,
+    "normalize_observations": True,
+    "sample_queue": "redis://:secret@127.0.0.1:6379/0",
+    "redis_queue_max_len": 8,
+    "redis_max_payload_mb": 1.5,
+    "redis_key_prefix": "exp-1",
+    "weights_publish_interval_s": 2.0,
+}
+
+
+def test_every_added_setting_reaches_the_config():
+    assert set(NON_DEFAULT) == set(ADDED_TRAINING)
+    config = base().training(**NON_DEFAULT)
     config.validate()
-    assert (config.vtrace_clip_c_threshold, config.clip_param, config.kl_coeff, config.lambda_) == (0.9, 0.3, 0.5, 0.9)
-    assert config.use_kl_loss and not config.normalize_values and config.max_policy_lag == 3
+    for name, value in NON_DEFAULT.items():
+        assert BY_NAME[name].default != value, name
+        assert getattr(config, name) == value, name
+    assert issubclass(config.env_runner_cls, RedisEnvRunner)
+
+
+def test_defaults_come_from_the_settings():
+    config = base()
+    for setting in SETTINGS:
+        assert getattr(config, setting.name) == setting.default, setting.name
+
+
+# A value each checked setting must reject.
+BAD = {
+    "gamma": 1.5,
+    "lambda_": -0.1,
+    "vtrace_clip_rho_threshold": 0.0,
+    "vtrace_clip_c_threshold": -1.0,
+    "vtrace_clip_pg_rho_threshold": "x",
+    "clip_param": 0.0,
+    "num_epochs": 1.5,
+    "vf_loss_coeff": -1.0,
+    "entropy_coeff": float("nan"),
+    "use_kl_loss": 1,
+    "kl_coeff": -0.1,
+    "kl_target": 0.0,
+    "normalize_advantages": "no",
+    "normalize_values": None,
+    "value_norm_beta": 0.0,
+    "lr": 2.0,
+    "grad_clip": 0.0,
+    "max_policy_lag": 1.5,
+    "broadcast_interval": 0,
+    "learner_queue_size": True,
+    "timeout_s_sampler_manager": 0.0,
+    "train_batch_size_per_learner": 0,
+    "normalize_observations": "yes",
+    "sample_queue": 5,
+    "redis_queue_max_len": 0,
+    "redis_max_payload_mb": 0.0,
+    "redis_key_prefix": "",
+    "weights_publish_interval_s": -1.0,
+}
+
+
+@pytest.mark.parametrize("name", [s.name for s in SETTINGS if s.checked])
+def test_each_checked_setting_rejects_a_bad_value_by_name(name):
+    assert name in BAD, f"add a bad value for {name}"
+    config = base()
+    setattr(config, name, BAD[name])
+    with pytest.raises(ValueError, match=rf"^{name} .*allowed values: "):
+        config.validate()
+
+
+def test_settings_table_lists_every_setting():
+    table = markdown_table()
+    for setting in SETTINGS:
+        assert f"| `{setting.name}`" in table
 
 
 def test_registered_with_tune():

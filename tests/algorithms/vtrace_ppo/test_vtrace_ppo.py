@@ -37,32 +37,61 @@ def learner(result):
     return result.get("learners", {}).get("default_policy", {})
 
 
+TERMS = (
+    "policy_loss",
+    "vf_loss",
+    "entropy",
+    "mean_kl",
+    "ppo_clip_fraction",
+    "rho_mean",
+    "rho_clip_fraction",
+    "policy_lag_mean",
+    "policy_lag_max",
+    "value_mean",
+    "value_std",
+    "num_env_steps_dropped_stale",
+)
+
+
+def _finite(stats, key) -> float:
+    value = stats[key]
+    assert isinstance(value, (int, float, np.number)) and np.isfinite(value), f"{key} = {value!r}"
+    return float(value)
+
+
+def assert_meaningful_stats(stats, all_modules, config) -> None:
+    """Every term reported, each a finite number in its range (CartPole: 2 discrete actions)."""
+    missing = [key for key in TERMS if key not in stats]
+    assert not missing, f"missing {missing} in {sorted(stats)}"
+    value = {key: _finite(stats, key) for key in TERMS}
+    assert value["vf_loss"] >= 0  # ½ E[(v - v_s)²]
+    assert 0 <= value["entropy"] <= np.log(2) + 1e-6  # a categorical over 2 actions
+    assert value["mean_kl"] >= -1e-6  # KL(behaviour ‖ current) of categoricals
+    for fraction in ("ppo_clip_fraction", "rho_clip_fraction"):
+        assert 0 <= value[fraction] <= 1, (fraction, value[fraction])
+    assert value["rho_mean"] > 0  # a mean of exp(log-ratios)
+    assert value["value_std"] > 0  # PopArt's σ
+    assert value["policy_lag_max"] >= value["policy_lag_mean"] >= 0, (value["policy_lag_max"], value["policy_lag_mean"])
+    assert value["num_env_steps_dropped_stale"] >= 0
+    if config.max_policy_lag is None:  # no lag limit: nothing is too stale to train on
+        assert value["num_env_steps_dropped_stale"] == 0
+
+    # The queue's qsize() at each update; an iteration's result averages its updates (as it does the
+    # policy lag, e.g. policy_lag_max 1.83 over 6 updates): a number in [0, learner_queue_size], not an int.
+    depth = _finite(all_modules, "learner_queue_depth")
+    assert 0 <= depth <= config.learner_queue_size, depth
+
+
 def test_trains_and_reports_every_term(ray_local):
     algo = small_config().build_algo()
     try:
         result = train_until(algo, lambda r: "policy_loss" in learner(r))
-        stats = learner(result)
-        for key in (
-            "policy_loss",
-            "vf_loss",
-            "entropy",
-            "mean_kl",
-            "ppo_clip_fraction",
-            "rho_mean",
-            "rho_clip_fraction",
-            "policy_lag_mean",
-            "policy_lag_max",
-            "value_mean",
-            "value_std",
-            "num_env_steps_dropped_stale",
-        ):
-            assert key in stats, key
-        assert np.isfinite(stats["policy_loss"]) and stats["policy_lag_mean"] >= 0
-        assert "learner_queue_depth" in result["learners"]["__all_modules__"]
+        assert_meaningful_stats(learner(result), result["learners"]["__all_modules__"], algo.config)
     finally:
         algo.stop()
 
 
+@pytest.mark.slow
 def test_stale_steps_are_dropped_and_counted(ray_local):
     # Weights reach the runner only every 4 updates: most steps are more than 0 updates old.
     algo = small_config(max_policy_lag=0, broadcast_interval=4).build_algo()
@@ -96,6 +125,7 @@ def test_driver_blocks_when_no_sample_is_ready(ray_local):
     del ray
 
 
+@pytest.mark.slow
 def test_runners_do_not_wait_for_a_slow_learner(ray_local, monkeypatch):
     """With the learner slowed to one 256-step update per 2 s the runners still sample at their own pace
     (thousands of steps/s): the learner's queue drops the oldest batches instead of the driver waiting
@@ -140,9 +170,10 @@ def _remote_filter_stats(algo):
     return [_filter_stats(s) for s in states]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("into", ["new algorithm", "running algorithm"])
 def test_observation_filter_is_restored_into_remote_runners(ray_local, tmp_path, into):
-    from ray.rllib.algorithms.vtrace_ppo import Algorithm
+    from ray.rllib.algorithms.algorithm import Algorithm
 
     config = small_config(normalize_observations=True).env_runners(num_env_runners=2)
     algo = config.build_algo()
@@ -178,6 +209,7 @@ def test_observation_filter_is_restored_into_remote_runners(ray_local, tmp_path,
         restored.stop()
 
 
+@pytest.mark.slow
 def test_tune_runs_the_registered_trainable(ray_local, tmp_path):
     from ray import tune
 
@@ -192,6 +224,7 @@ def test_tune_runs_the_registered_trainable(ray_local, tmp_path):
     assert results[0].metrics["training_iteration"] == 2
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("env_config", [{"discrete_controls": True}, {"camera": True, "camera_size": 16}])
 def test_driving_dict_spaces_train(ray_local, env_config):
     import envs  # noqa: F401
@@ -204,6 +237,7 @@ def test_driving_dict_spaces_train(ray_local, env_config):
         algo.stop()
 
 
+@pytest.mark.slow
 def test_minibatches_of_whole_rows_train(ray_local):
     algo = small_config(minibatch_size=64, num_epochs=2).build_algo()
     try:
@@ -213,6 +247,7 @@ def test_minibatches_of_whole_rows_train(ray_local):
         algo.stop()
 
 
+@pytest.mark.slow
 def test_kl_penalty_coefficient_adapts(ray_local):
     algo = small_config(use_kl_loss=True, kl_coeff=0.2, kl_target=1e-6).build_algo()
     try:
@@ -222,6 +257,7 @@ def test_kl_penalty_coefficient_adapts(ray_local):
         algo.stop()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("num_learners", [0, 1])
 def test_redis_samples_reach_the_drivers_learner_by_reference_and_remote_learners_by_ref(
     ray_local, monkeypatch, num_learners

@@ -1,0 +1,250 @@
+"""Regenerate the generated regions of ``docs/*.md`` from their sources (not a benchmark).
+
+    python bench/report.py           # rewrite every generated region in place
+    python bench/report.py --check   # exit 1 naming each stale region (nothing is written)
+
+A generated region lies between two marker lines, ``<!-- NAME:start -->`` and ``<!-- NAME:end -->``;
+``REGIONS`` says which file holds each region and what fills it: the settings table from
+``algorithms/vtrace_ppo/settings.py``, the other tables from ``bench/results/*.json`` (written by the
+other bench scripts). Only the standard library and ``algorithms.vtrace_ppo.settings`` (itself stdlib only;
+``algorithms`` and ``algorithms.vtrace_ppo`` import RLlib lazily) are imported: no Ray, no torch.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))  # run as a script: `algorithms` from this checkout
+
+from algorithms.vtrace_ppo import settings  # noqa: E402  (stdlib only: the packages import RLlib lazily)
+
+DOCS = ROOT / "docs"
+RESULTS = ROOT / "bench" / "results"
+
+MARKER = re.compile(r"^<!-- (?P<name>[a-z0-9-]+):(?P<edge>start|end) -->$", re.MULTILINE)
+
+
+def _results(name: str) -> dict[str, Any]:
+    return json.loads((RESULTS / name).read_text())
+
+
+def _int(x: float | None) -> str:
+    return "–" if x is None else f"{x:,.0f}"
+
+
+# --- the generators -------------------------------------------------------------------------------
+def settings_table() -> str:
+    return settings.markdown_table()
+
+
+def env_speed_table() -> str:
+    data = _results("env_speed.json")
+    lines = ["| env | config | steps/s |", "| --- | --- | ---: |"]
+    for r in data["results"]:
+        config = ", ".join(f"{k}={v}" for k, v in r["config"].items()) or "default"
+        lines.append(f"| {r['env']} | {config} | {_int(r['steps_per_s'])} |")
+    machine = data["machine"]
+    lines += [
+        "",
+        f"`bench/results/env_speed.json`: {data['seconds_per_env']:g} s per env, one core pinned, random actions; "
+        f"{machine['cpus']} CPUs, Python {machine['python']}, NumPy {machine['numpy']}.",
+    ]
+    return "\n".join(lines)
+
+
+def throughput_table() -> str:
+    """The table ``bench/throughput.py`` prints (its ``markdown_table``), from ``throughput.json``."""
+    data = _results("throughput.json")
+    results = data["results"]
+    ceilings = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "ceiling"}
+    appo = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "rllib-appo"}
+    lines = [
+        "| env | system | env steps/s | trained steps/s | policy lag | × APPO | % of ceiling |",
+        "|---|---|---:|---:|---:|---:|---:|",
+    ]
+    for r in results:
+        vs_appo = f"{r['env_steps_per_s'] / appo[r['env']]:.2f}" if appo.get(r["env"]) else "–"
+        vs_ceiling = f"{100 * r['env_steps_per_s'] / ceilings[r['env']]:.0f} %" if ceilings.get(r["env"]) else "–"
+        trained = "–" if r["trained_steps_per_s"] is None else f"{r['trained_steps_per_s']:,.0f}"
+        lag = "–" if r["policy_lag_mean"] is None else f"{r['policy_lag_mean']:.2f}"
+        lines.append(
+            f"| {r['env']} | {r['system']} | {r['env_steps_per_s']:,.0f} | {trained} | {lag} | {vs_appo} | "
+            f"{vs_ceiling} |"
+        )
+    drover = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "drover"}
+    redis = [
+        f"{r['env']} {100 * (r['env_steps_per_s'] / drover[r['env']] - 1):+.1f} %"
+        for r in results
+        if r["system"] == "drover-redis" and drover.get(r["env"])
+    ]
+    m = data["machine"]
+    runs = f"{m['repeats']} runs per system, taking turns, the median run shown" if m["repeats"] > 1 else "one run"
+    lines += [
+        "",
+        f"`bench/results/throughput.json`: {m['window_s']:g} s windows after {m['warmup_s']:g} s of warm-up, "
+        f"{runs}; {m['num_env_runners']} env runner{'s' * (m['num_env_runners'] != 1)}, the presets' envs per "
+        f"runner; {m['cpus']} CPUs, Python {m['python']}, Ray {m['ray']}.",
+    ]
+    if redis:
+        lines += ["", f"Env steps/s of drover-redis against drover: {', '.join(redis)}."]
+    return "\n".join(lines)
+
+
+def learning_table() -> str:
+    data = _results("learning.json")
+    lines = [
+        "| env | threshold | system | seed | steps to threshold | s to threshold | best return | final return "
+        "| env steps run |",
+        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in sorted(data["results"], key=lambda r: (r["env"], r["system"] != "VTracePPO", r["seed"])):
+        reached = r["steps_to_threshold"] is not None
+        steps = _int(r["steps_to_threshold"]) if reached else "not reached"
+        seconds = f"{r['wall_s_to_threshold']:.0f}" if reached else "–"
+        run = _int(r["curve"][-1][0]) if r["curve"] else "–"
+        lines.append(
+            f"| {r['env']} | {_int(r['threshold'])} | {r['system']} | {r['seed']} | {steps} | {seconds} | "
+            f"{_int(r['best_return'])} | {_int(r['final_return'])} | {run} |"
+        )
+    m = data["machine"]
+    lines += ["", f"`bench/results/learning.json`: {m['cpus']} CPUs, Python {m['python']}."]
+    return "\n".join(lines)
+
+
+def spider_speed_table() -> str:
+    data = _results("spider_speed.json")
+    lines = ["| checkpoint | env steps | forward speed (m/s) | falls | return |", "| --- | ---: | ---: | ---: | ---: |"]
+    for r in data["checkpoints"]:
+        speed = round(r["forward_speed_mean"], 2) + 0.0  # no "-0.00"
+        lines.append(
+            f"| {r['checkpoint']} | {_int(r['env_steps'])} | {speed:.2f} | {r['falls']} | "
+            f"{_int(r['episode_return_mean'])} |"
+        )
+    first = data["first_checkpoint_at_1_m_per_s"]
+    lines += [
+        "",
+        f"`bench/results/spider_speed.json`: run `{data['run']}`, {data['episodes_per_checkpoint']} deterministic "
+        f"episodes per checkpoint; first checkpoint at ≥ 1 m/s without a fall: {_int(first)} env steps.",
+    ]
+    return "\n".join(lines)
+
+
+# (file under docs/, region name) → the generator of its content.
+REGIONS: dict[tuple[str, str], Callable[[], str]] = {
+    ("algorithm.md", "settings-table"): settings_table,
+    ("environments.md", "env-speed"): env_speed_table,
+    ("benchmarks.md", "throughput"): throughput_table,
+    ("benchmarks.md", "learning"): learning_table,
+    ("benchmarks.md", "spider-speed"): spider_speed_table,
+}
+
+
+# --- regions in files -----------------------------------------------------------------------------
+def _spans(text: str) -> tuple[dict[str, tuple[int, int]], list[str]]:
+    """``{name: (start, end)}`` of each region's content (between its marker lines) and the problems."""
+    spans: dict[str, tuple[int, int]] = {}
+    problems: list[str] = []
+    open_name, open_at = None, 0
+    for m in MARKER.finditer(text):
+        name, edge = m["name"], m["edge"]
+        if edge == "start":
+            if open_name is not None:
+                problems.append(f"region {open_name!r} has no end marker before {name!r} starts")
+            open_name, open_at = name, m.end() + 1
+        elif name != open_name:
+            problems.append(f"end marker of region {name!r} without its start marker")
+        else:
+            if name in spans:
+                problems.append(f"region {name!r} appears twice")
+            spans[name] = (open_at, m.start())
+            open_name = None
+    if open_name is not None:
+        problems.append(f"region {open_name!r} has no end marker")
+    return spans, problems
+
+
+def _body(generate: Callable[[], str]) -> str:
+    return "\n" + generate().strip("\n") + "\n\n"
+
+
+def render(docs: Path = DOCS) -> tuple[dict[Path, str], list[str]]:
+    """Every docs file that holds a region with its regions regenerated, and the problems found (a region
+    missing, an unknown one, unbalanced markers)."""
+    problems: list[str] = []
+    rendered: dict[Path, str] = {}
+    files = sorted({f for f, _ in REGIONS} | {p.name for p in docs.glob("*.md")})
+    for file in files:
+        path = docs / file
+        expected = [name for f, name in REGIONS if f == file]
+        if not path.exists():
+            problems.append(f"{path.relative_to(docs.parent)}: missing (regions {', '.join(expected)})")
+            continue
+        text = path.read_text()
+        spans, errors = _spans(text)
+        where = path.relative_to(docs.parent)
+        problems += [f"{where}: {e}" for e in errors]
+        problems += [f"{where}: region {n!r} is missing" for n in expected if n not in spans]
+        problems += [f"{where}: unknown region {n!r}" for n in spans if (file, n) not in REGIONS]
+        new = text
+        for name, (start, end) in sorted(spans.items(), key=lambda kv: -kv[1][0]):
+            if (file, name) in REGIONS:
+                new = new[:start] + _body(REGIONS[file, name]) + new[end:]
+        rendered[path] = new
+    return rendered, problems
+
+
+def check(docs: Path = DOCS) -> list[str]:
+    """One line per stale region (``docs/FILE.md: region 'NAME' is out of date``) or marker problem."""
+    rendered, problems = render(docs)
+    for path, new in rendered.items():
+        old = path.read_text()
+        if new == old:
+            continue
+        old_spans, _ = _spans(old)
+        new_spans, _ = _spans(new)
+        for name in sorted(old_spans):
+            if name in new_spans and old[slice(*old_spans[name])] != new[slice(*new_spans[name])]:
+                problems.append(
+                    f"{path.relative_to(docs.parent)}: region {name!r} is out of date (python bench/report.py)"
+                )
+    return problems
+
+
+def regenerate(docs: Path = DOCS) -> list[Path]:
+    """Rewrite the files whose regions changed; returns them. Raises on marker problems."""
+    rendered, problems = render(docs)
+    if problems:
+        raise SystemExit("\n".join(problems))
+    changed = [path for path, new in rendered.items() if path.read_text() != new]
+    for path in changed:
+        path.write_text(rendered[path])
+    return changed
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--check", action="store_true", help="exit 1 if a generated region is out of date")
+    parser.add_argument("--docs", type=Path, default=DOCS, help="the docs folder (default: docs/)")
+    args = parser.parse_args(argv)
+    args.docs = args.docs.resolve()
+    if args.check:
+        problems = check(args.docs)
+        for line in problems:
+            print(line, file=sys.stderr)
+        if not problems:
+            print(f"{len(REGIONS)} generated regions in {args.docs.name}/ are up to date")
+        return 1 if problems else 0
+    changed = regenerate(args.docs)
+    print("\n".join(f"rewrote {p.relative_to(args.docs.parent)}" for p in changed) or "nothing to rewrite")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

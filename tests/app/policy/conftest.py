@@ -1,0 +1,57 @@
+"""Briefly trained checkpoints of one env per space kind, shared by the export and serve tests."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import gymnasium as gym
+import pytest
+
+from app.experiment import Experiment
+from app.train import save_checkpoint
+
+TINY = {"actor_hiddens": [32, 32], "critic_hiddens": [16]}
+CASES = {
+    # Box observations and actions, with the observation filter.
+    "box": ("Pendulum-v1", {}, {"normalize_observations": True}),
+    # Discrete actions.
+    "discrete": ("CartPole-v1", {}, {}),
+    # Dict observations with a camera image, Dict actions (Box controls + Discrete turn signal).
+    "dict": (
+        "Driving-v0",
+        {"camera": True, "camera_size": 16, "camera_stack": 2, "discrete_controls": True, "duration_s": 5.0},
+        {},
+    ),
+}
+
+
+@pytest.fixture(scope="session")
+def checkpoints(tmp_path_factory, ray_local) -> dict[str, Path]:
+    """One briefly trained checkpoint per case (the filter has statistics, the weights moved)."""
+    out = {}
+    for case, (env, env_config, training) in CASES.items():
+        overrides = {"env": env_config, "model": TINY, "training": training}
+        experiment = Experiment(env=env, seed=0, num_envs_per_runner=4, overrides=overrides)
+        algo = experiment.build_config().build_algo()
+        try:
+            algo.train()
+            path = tmp_path_factory.mktemp(case) / "checkpoints" / "final"
+            out[case] = Path(save_checkpoint(algo, experiment, path))
+        finally:
+            algo.stop()
+    return out
+
+
+def real_observations(env_name: str, env_config: dict, n: int) -> list:
+    """``n`` observations of the env under random actions (episodes reset as they end)."""
+    env = gym.make(env_name, **env_config)
+    env.action_space.seed(0)
+    obs, _ = env.reset(seed=0)
+    observations = []
+    while len(observations) < n:
+        observations.append(obs)
+        obs, _, terminated, truncated, _ = env.step(env.action_space.sample())
+        if terminated or truncated:
+            obs, _ = env.reset()
+    env.close()
+    return observations
