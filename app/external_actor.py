@@ -21,6 +21,7 @@ Ctrl-C / SIGTERM stops it after the current ``sample()`` call.
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import signal
 import socket
@@ -169,12 +170,22 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError as err:
         print(f"external_actor: error: --sample-queue: {err}", file=sys.stderr)
         return 2
-    if args.policy is not None and not (args.policy.is_file() and args.policy.suffix == ".onnx"):
-        print(
-            f"external_actor: error: --policy {str(args.policy)!r}: expected a FILE.onnx written by drover export",
-            file=sys.stderr,
-        )
-        return 2
+    if args.policy is not None:
+        sidecar = args.policy.with_name(args.policy.name + ".json")
+        if not (args.policy.is_file() and args.policy.suffix == ".onnx" and sidecar.is_file()):
+            print(
+                f"external_actor: error: --policy {str(args.policy)!r}: expected a FILE.onnx (with its sidecar "
+                "FILE.onnx.json) written by drover export",
+                file=sys.stderr,
+            )
+            return 2
+        if json.loads(sidecar.read_text()).get("deterministic", True):
+            print(
+                f"external_actor: error: --policy {str(args.policy)!r}: a deterministic export; V-trace needs the "
+                "behaviour log-probabilities of a sampling policy (drover export --stochastic)",
+                file=sys.stderr,
+            )
+            return 2
     summary = run(args.sample_queue, args.prefix, args.max_steps, args.num_envs, args.wait_s, policy=args.policy)
     print(f"external actor: done, {summary['env_steps']:,} env steps pushed", flush=True)
     return 0

@@ -136,6 +136,28 @@ def spider_speed_table() -> str:
     return "\n".join(lines)
 
 
+def serve_latency_table() -> str:
+    data = _results("serve_latency.json")
+    lines = ["| env | path | clients | p50 ms | p99 ms | actions/s |", "|---|---|---:|---:|---:|---:|"]
+    for r in data["results"]:
+        lines.append(
+            f"| {r['env']} | {r['path']} | {r['clients']} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | "
+            f"{r['actions_per_s']:,.0f} |"
+        )
+    gains = ", ".join(
+        f"{env} {g['batching_gain_64_vs_1']:.1f}× at 64 clients over 1, p99 {g['p99_ms_1_client']:.1f} ms at 1 client"
+        for env, g in data["goals"].items()
+    )
+    machine = data["machine"]
+    weights = "trained checkpoints" if machine["trained_checkpoints"] else "the presets' networks, fresh weights"
+    lines += [
+        "",
+        f"`bench/results/serve_latency.json`: {machine['seconds']:.0f} s per row, {weights}, "
+        f"{machine['cpus']} CPUs. Serve: {gains}.",
+    ]
+    return "\n".join(lines)
+
+
 # (file under docs/, region name) → the generator of its content.
 REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("algorithm.md", "settings-table"): settings_table,
@@ -143,6 +165,7 @@ REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("benchmarks.md", "throughput"): throughput_table,
     ("benchmarks.md", "learning"): learning_table,
     ("benchmarks.md", "spider-speed"): spider_speed_table,
+    ("benchmarks.md", "serve-latency"): serve_latency_table,
 }
 
 

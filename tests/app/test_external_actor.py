@@ -18,6 +18,29 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.slow
 
 
+def _start_actor(url: str, *extra: str) -> subprocess.Popen:
+    """``python -m app.external_actor`` with two envs, pushing to ``url`` (output: stdout, text)."""
+    return subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "app.external_actor",
+            "--sample-queue",
+            url,
+            "--num-envs",
+            "2",
+            "--wait-s",
+            "60",
+            *extra,
+        ],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,
+    )
+
+
 def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
     with RedisServer() as server:
         experiment = Experiment(
@@ -30,24 +53,7 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
         actor = None
         try:
             first = algo.train()  # publishes the first weights
-            actor = subprocess.Popen(
-                [
-                    sys.executable,
-                    "-m",
-                    "app.external_actor",
-                    "--sample-queue",
-                    server.url,
-                    "--num-envs",
-                    "2",
-                    "--wait-s",
-                    "60",
-                ],
-                cwd=ROOT,
-                stdout=subprocess.PIPE,
-                stderr=subprocess.STDOUT,
-                text=True,
-                start_new_session=True,
-            )
+            actor = _start_actor(server.url)
             raw = redis.Redis.from_url(server.url)
             raw.rpush("drover:trajectories", b"\x93garbage")  # a malformed message arrives too
             raw.rpush("drover:trajectory_steps", 1)
@@ -74,6 +80,61 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
     assert published >= 5  # the weights the external actor pulls keep moving
     returns = [r["env_runners"].get("episode_return_mean", 0) for r in results]
     assert max(returns) > 40, returns  # training on what came through Redis improves the policy (random ≈ 22)
+
+
+def test_learner_trains_on_samples_of_an_exported_stochastic_policy(ray_local, tmp_path):
+    """``--policy FILE.onnx``: the external actor acts with a ``drover export --stochastic`` file and the
+    learner trains on its trajectories (behaviour log-probabilities from the graph) with finite figures."""
+    import math
+
+    from app.policy.export import export_policy
+    from app.train import save_checkpoint
+
+    tiny = {"model": {"actor_hiddens": [32], "critic_hiddens": [32]}}
+    source = Experiment(env="CartPole-v1", seed=1, num_envs_per_runner=4, overrides=tiny)
+    algo = source.build_config().build_algo()
+    try:
+        algo.train()
+        checkpoint = Path(save_checkpoint(algo, source, tmp_path / "checkpoints" / "final"))
+    finally:
+        algo.stop()
+    policy = tmp_path / "policy.onnx"
+    spec = export_policy(checkpoint, "onnx", policy, deterministic=False)
+    assert not spec["deterministic"] and spec["env"] == "CartPole-v1"
+
+    with RedisServer() as server:
+        experiment = Experiment(env="CartPole-v1", seed=0, sample_queue=server.url, overrides=tiny)
+        algo = experiment.build_config().build_algo()
+        actor = None
+        try:
+            first = algo.train()  # publishes the first weights (the actor waits for them: the run's spec)
+            actor = _start_actor(server.url, "--policy", str(policy))
+            results = [algo.train() for _ in range(20)]
+            queue = results[-1]["sample_queue"]
+            if queue["num_env_steps_received_external"] == 0:
+                results += [algo.train() for _ in range(40)]
+                queue = results[-1]["sample_queue"]
+        finally:
+            if actor is not None:
+                actor.terminate()
+                out = actor.communicate(timeout=60)[0]
+            algo.stop()
+    assert actor.returncode == 0, out[-3000:]
+    assert "external actor: done" in out
+    assert queue["num_env_steps_received_external"] > 0, out[-2000:]
+    assert queue["num_messages_rejected"] == 0
+    updates = results[-1]["learners"]["__all_modules__"]["num_learner_updates"]
+    assert updates > first.get("learners", {}).get("__all_modules__", {}).get("num_learner_updates", 0)
+    stats = [
+        r["learners"]["default_policy"]
+        for r in results
+        if "rho_mean" in r.get("learners", {}).get("default_policy", {})
+    ]
+    assert stats, [sorted(r.get("learners", {})) for r in results]
+    for key in ("rho_mean", "policy_loss", "vf_loss", "entropy", "mean_kl"):
+        values = [float(s[key]) for s in stats]
+        assert all(math.isfinite(v) for v in values), (key, values)
+    assert all(float(s["rho_mean"]) > 0 for s in stats)
 
 
 def test_external_actor_rejects_a_url_without_password():
