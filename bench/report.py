@@ -59,10 +59,8 @@ def env_speed_table() -> str:
     return "\n".join(lines)
 
 
-def throughput_table() -> str:
-    """The table ``bench/throughput.py`` prints (its ``markdown_table``), from ``throughput.json``."""
-    data = _results("throughput.json")
-    results = data["results"]
+def throughput_rows(results: list[dict[str, Any]]) -> list[str]:
+    """The throughput table's lines (``bench/throughput.py`` prints the same)."""
     ceilings = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "ceiling"}
     appo = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "rllib-appo"}
     lines = [
@@ -78,6 +76,14 @@ def throughput_table() -> str:
             f"| {r['env']} | {r['system']} | {r['env_steps_per_s']:,.0f} | {trained} | {lag} | {vs_appo} | "
             f"{vs_ceiling} |"
         )
+    return lines
+
+
+def throughput_table() -> str:
+    """The table ``bench/throughput.py`` prints, from ``throughput.json``, and the run's conditions."""
+    data = _results("throughput.json")
+    results = data["results"]
+    lines = throughput_rows(results)
     drover = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "drover"}
     redis = [
         f"{r['env']} {100 * (r['env_steps_per_s'] / drover[r['env']] - 1):+.1f} %"
@@ -136,14 +142,20 @@ def spider_speed_table() -> str:
     return "\n".join(lines)
 
 
-def serve_latency_table() -> str:
-    data = _results("serve_latency.json")
+def serve_latency_rows(rows: list[dict[str, Any]]) -> list[str]:
+    """The serving table's lines (``bench/serve_latency.py`` prints the same)."""
     lines = ["| env | path | clients | p50 ms | p99 ms | actions/s |", "|---|---|---:|---:|---:|---:|"]
-    for r in data["results"]:
+    for r in rows:
         lines.append(
             f"| {r['env']} | {r['path']} | {r['clients']} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | "
             f"{r['actions_per_s']:,.0f} |"
         )
+    return lines
+
+
+def serve_latency_table() -> str:
+    data = _results("serve_latency.json")
+    lines = serve_latency_rows(data["results"])
     gains = ", ".join(
         f"{env} {g['batching_gain_64_vs_1']:.1f}× at 64 clients over 1, p99 {g['p99_ms_1_client']:.1f} ms at 1 client"
         for env, g in data["goals"].items()

@@ -202,13 +202,10 @@ def measure(env_name: str, checkpoint: Path | None, seconds: float, tmp: Path) -
 
 
 def markdown_table(rows: list[dict[str, Any]]) -> str:
-    lines = ["| env | path | clients | p50 ms | p99 ms | actions/s |", "|---|---|---:|---:|---:|---:|"]
-    for r in rows:
-        lines.append(
-            f"| {r['env']} | {r['path']} | {r['clients']} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | "
-            f"{r['actions_per_s']:,.0f} |"
-        )
-    return "\n".join(lines)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/report.py renders the same table in docs/
+    from report import serve_latency_rows
+
+    return "\n".join(serve_latency_rows(rows))
 
 
 def main() -> None:

@@ -319,22 +319,10 @@ def median_run(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 
 def markdown_table(results: list[dict[str, Any]]) -> str:
-    ceilings = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "ceiling"}
-    appo = {r["env"]: r["env_steps_per_s"] for r in results if r["system"] == "rllib-appo"}
-    lines = [
-        "| env | system | env steps/s | trained steps/s | policy lag | × APPO | % of ceiling |",
-        "|---|---|---:|---:|---:|---:|---:|",
-    ]
-    for r in results:
-        vs_appo = f"{r['env_steps_per_s'] / appo[r['env']]:.2f}" if appo.get(r["env"]) else "–"
-        vs_ceiling = f"{100 * r['env_steps_per_s'] / ceilings[r['env']]:.0f} %" if ceilings.get(r["env"]) else "–"
-        trained = "–" if r["trained_steps_per_s"] is None else f"{r['trained_steps_per_s']:,.0f}"
-        lag = "–" if r["policy_lag_mean"] is None else f"{r['policy_lag_mean']:.2f}"
-        lines.append(
-            f"| {r['env']} | {r['system']} | {r['env_steps_per_s']:,.0f} | {trained} | {lag} | {vs_appo} | "
-            f"{vs_ceiling} |"
-        )
-    return "\n".join(lines)
+    sys.path.insert(0, str(Path(__file__).resolve().parent))  # bench/report.py renders the same table in docs/
+    from report import throughput_rows
+
+    return "\n".join(throughput_rows(results))
 
 
 if __name__ == "__main__":
