@@ -41,6 +41,20 @@ def _start_actor(url: str, *extra: str) -> subprocess.Popen:
     )
 
 
+def _train_until_external_steps(algo, iterations: int) -> list[dict]:
+    """``iterations`` training iterations, 40 more if no external step has arrived by then."""
+    results = [algo.train() for _ in range(iterations)]
+    if results[-1]["sample_queue"]["num_env_steps_received_external"] == 0:
+        results += [algo.train() for _ in range(40)]
+    return results
+
+
+def _stop_actor(actor: subprocess.Popen) -> str:
+    """SIGTERM (the actor stops after its current sample), then its output."""
+    actor.terminate()
+    return actor.communicate(timeout=60)[0]
+
+
 def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
     with RedisServer() as server:
         experiment = Experiment(
@@ -57,16 +71,12 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
             raw = redis.Redis.from_url(server.url)
             raw.rpush("drover:trajectories", b"\x93garbage")  # a malformed message arrives too
             raw.rpush("drover:trajectory_steps", 1)
-            results = [algo.train() for _ in range(40)]
+            results = _train_until_external_steps(algo, 40)
             queue = results[-1]["sample_queue"]
-            if queue["num_env_steps_received_external"] == 0:
-                results += [algo.train() for _ in range(40)]
-                queue = results[-1]["sample_queue"]
             published = int(raw.hget("drover:weights", "version"))
         finally:
             if actor is not None:
-                actor.terminate()
-                out = actor.communicate(timeout=60)[0]
+                out = _stop_actor(actor)
             algo.stop()
     assert actor.returncode == 0, out[-3000:]
     assert "external actor: done" in out
@@ -109,15 +119,11 @@ def test_learner_trains_on_samples_of_an_exported_stochastic_policy(ray_local, t
         try:
             first = algo.train()  # publishes the first weights (the actor waits for them: the run's spec)
             actor = _start_actor(server.url, "--policy", str(policy))
-            results = [algo.train() for _ in range(20)]
+            results = _train_until_external_steps(algo, 20)
             queue = results[-1]["sample_queue"]
-            if queue["num_env_steps_received_external"] == 0:
-                results += [algo.train() for _ in range(40)]
-                queue = results[-1]["sample_queue"]
         finally:
             if actor is not None:
-                actor.terminate()
-                out = actor.communicate(timeout=60)[0]
+                out = _stop_actor(actor)
             algo.stop()
     assert actor.returncode == 0, out[-3000:]
     assert "external actor: done" in out
