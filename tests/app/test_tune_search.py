@@ -130,13 +130,14 @@ def test_pbt_search_runs_and_perturbs(tmp_path):
         "--search",
         "lr=loguniform:1e-4:1e-3",
         "--stop-timesteps",
-        "24000",
+        "40000",
         "--output",
         str(out),
         *TINY,
     ]
     # PBT exploits only while both trials run; with 8000 steps the faster env runner finished a trial in
-    # ~6 iterations and one run in two had no perturbation, so the trials are longer.
+    # ~6 iterations and one run in two had no perturbation; with 24000 one clean-clone CI run of three had
+    # none either, so the trials are longer still.
     proc = _tune(args)
     log = _finish(proc, 400)
     assert proc.returncode == 0, log[-3000:]
