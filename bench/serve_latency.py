@@ -143,9 +143,10 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def _serve(policy: Path, port: int, log: Path) -> subprocess.Popen:
+def _serve(policy: Path, port: int, batch_wait_ms: float, log: Path) -> subprocess.Popen:
+    command = ["serve", "--checkpoint", str(policy), "--port", str(port), "--batch-wait-ms", str(batch_wait_ms)]
     proc = subprocess.Popen(
-        [sys.executable, "-m", "app", "serve", "--checkpoint", str(policy), "--port", str(port)],
+        [sys.executable, "-m", "app", *command],
         cwd=ROOT,
         stdout=log.open("w"),
         stderr=subprocess.STDOUT,
@@ -165,7 +166,9 @@ def _serve(policy: Path, port: int, log: Path) -> subprocess.Popen:
     raise SystemExit(f"drover serve did not come up: {log.read_text()[-2000:]}")
 
 
-def measure(env_name: str, checkpoint: Path | None, seconds: float, tmp: Path) -> list[dict[str, Any]]:
+def measure(
+    env_name: str, checkpoint: Path | None, seconds: float, batch_wait_ms: float, tmp: Path
+) -> list[dict[str, Any]]:
     import torch
 
     from app.policy.onnx_policy import OnnxPolicy, to_json
@@ -185,7 +188,7 @@ def measure(env_name: str, checkpoint: Path | None, seconds: float, tmp: Path) -
     rows.append(_row(env_name, "onnxruntime", 1, latencies, wall))
     bodies = [json.dumps({"observation": to_json(o)}).encode() for o in observations]
     port = _free_port()
-    proc = _serve(policy_file, port, tmp / f"{env_name}-serve.log")
+    proc = _serve(policy_file, port, batch_wait_ms, tmp / f"{env_name}-serve.log")
     try:
         url = f"http://127.0.0.1:{port}/act"
         asyncio.run(_clients(url, bodies, 8, 2.0))  # warm-up
@@ -213,6 +216,7 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=10.0, help="measuring time per row")
     parser.add_argument("--envs", nargs="*", default=list(ENVS), choices=ENVS)
     parser.add_argument("--checkpoint", nargs="*", default=[], metavar="ENV=DIR", help="trained checkpoints to use")
+    parser.add_argument("--batch-wait-ms", type=float, default=2.0, help="drover serve --batch-wait-ms")
     parser.add_argument("--output", type=Path, default=RESULTS)
     args = parser.parse_args()
     checkpoints = dict(item.split("=", 1) for item in args.checkpoint)
@@ -222,7 +226,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="drover-serve-bench-") as tmp:
         for env_name in args.envs:
             checkpoint = Path(checkpoints[env_name]) if env_name in checkpoints else None
-            rows += measure(env_name, checkpoint, args.seconds, Path(tmp))
+            rows += measure(env_name, checkpoint, args.seconds, args.batch_wait_ms, Path(tmp))
             print(markdown_table(rows), flush=True)
     goals = {}
     for env_name in args.envs:
@@ -236,6 +240,7 @@ def main() -> None:
         "platform": platform.platform(),
         "python": platform.python_version(),
         "seconds": args.seconds,
+        "batch_wait_ms": args.batch_wait_ms,
         "trained_checkpoints": sorted(checkpoints),
     }
     args.output.parent.mkdir(parents=True, exist_ok=True)

@@ -10,7 +10,8 @@ Keys (``PREFIX`` defaults to ``drover``):
 
 A password is required (``redis://:PASSWORD@HOST:PORT/DB``). Every call is retried with exponential
 back-off (0.1 s doubling to 5 s) while the connection is down, up to ``retry_s`` seconds. Payloads that
-are malformed, of another schema version or over ``max_payload_bytes`` are rejected and counted in
+are malformed, of another schema version, over ``max_payload_bytes``, too deep, too large once decoded, or
+that do not match ``episode_spec`` (shapes, dtypes, finite values) are rejected and counted by reason in
 ``rejected`` (they are never unpickled: see ``algorithms.transport.trajectory_codec``).
 """
 
@@ -23,7 +24,13 @@ from collections.abc import Callable
 from typing import Any, TypeVar
 from urllib.parse import urlparse
 
-from algorithms.transport.trajectory_codec import DEFAULT_MAX_BYTES, CodecError, decode_episodes, decode_weights
+from algorithms.transport.trajectory_codec import (
+    DEFAULT_MAX_BYTES,
+    CodecError,
+    EpisodeSpec,
+    decode_episodes,
+    decode_weights,
+)
 
 logger = logging.getLogger(__name__)
 T = TypeVar("T")
@@ -96,6 +103,8 @@ class RedisSampleQueue:
             name: f"{prefix}:{name}" for name in ("trajectories", "trajectory_steps", "dropped_steps", "weights")
         }
         self.rejected: Counter[str] = Counter()
+        # What the learner accepts (set by the algorithm from its spaces); None checks the structure only.
+        self.episode_spec: EpisodeSpec | None = None
         self.reconnects = 0
         # The list's depth and the dropped-steps counter as the last pop saw them.
         self.depth_at_last_pop = 0
@@ -155,7 +164,7 @@ class RedisSampleQueue:
         out = []
         for payload in self.pop_payloads(max_messages):
             try:
-                out.append(decode_episodes(payload, self.max_payload_bytes))
+                out.append(decode_episodes(payload, self.max_payload_bytes, self.episode_spec))
             except CodecError as err:
                 self.rejected[err.reason] += 1
                 logger.warning("rejected a trajectory message from %s: %s", self.url, err)

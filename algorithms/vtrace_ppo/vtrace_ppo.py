@@ -57,10 +57,11 @@ from algorithms.sampling.batched_connectors import (
 )
 from algorithms.sampling.env_runner import VectorEnvRunner
 from algorithms.sampling.observation_filter import BatchMeanStdFilter
+from algorithms.transport import connector_state
 from algorithms.transport.redis_env_runner import RedisEnvRunner
 from algorithms.transport.redis_queue import RedisSampleQueue, check_redis_url
 from algorithms.transport.runner_spec import runner_spec
-from algorithms.transport.trajectory_codec import encode_weights
+from algorithms.transport.trajectory_codec import EpisodeSpec, encode_weights
 from algorithms.vtrace_ppo.learner import InProcessEpisodes, VTracePPOTorchLearner
 from algorithms.vtrace_ppo.rl_module import ActorCriticModule, validate_model_config
 from algorithms.vtrace_ppo.settings import ADDED_TRAINING, SETTINGS, UNUSED_INHERITED
@@ -196,6 +197,9 @@ class VTracePPO(IMPALA):
     def setup(self, config) -> None:
         super().setup(config)
         self._redis = RedisSampleQueue.from_config(self.config) if self.config.sample_queue != "ray" else None
+        if self._redis is not None:
+            observation_space, action_space = self.env_runner_group.get_spaces()[DEFAULT_MODULE_ID]
+            self._redis.episode_spec = EpisodeSpec.from_spaces(observation_space, action_space)
         self._published = (-1, 0.0)  # (weights version, time) of the last publication to Redis
 
     # --- Redis transport --------------------------------------------------------------------------
@@ -250,7 +254,8 @@ class VTracePPO(IMPALA):
         if new_version <= version:
             return
         weights = state[COMPONENT_RL_MODULE][DEFAULT_MODULE_ID]
-        payload = encode_weights(new_version, weights, self._connector_states(), runner_spec(self.config))
+        connectors = connector_state.to_wire(self._connector_states())
+        payload = encode_weights(new_version, weights, connectors, runner_spec(self.config))
         self._redis.publish_weights(new_version, payload)
         self._published = (new_version, time.monotonic())
 

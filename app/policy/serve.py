@@ -5,8 +5,14 @@ Routes (bound to 127.0.0.1 unless ``--host`` says otherwise):
 - ``POST /act``: ``{"observation": OBS}`` → ``{"action": ACTION}``, or ``{"observations": [OBS, ...]}`` →
   ``{"actions": [ACTION, ...]}``; observations as JSON (nested lists; dicts for Dict spaces).
   Concurrent requests are merged into one onnxruntime call by ``@serve.batch`` (up to
-  ``max_batch_size`` observations, waiting at most ``batch_wait_timeout_s`` for more).
+  ``max_batch_size`` observations, waiting at most ``batch_wait_timeout_s`` for more). The wait is
+  adaptive: a batch waits only while other requests are in flight (being read or parsed), so a lone
+  client pays no batching delay and many clients fill the batch.
 - ``GET /healthz``: ``{"status": "ok"}``; ``GET /spec``: the exported file's sidecar.
+
+Requests reach the replica directly: Serve's throughput-optimised mode (``RAY_SERVE_THROUGHPUT_OPTIMIZED``:
+direct ingress, user code on the replica's event loop) runs the HTTP server inside the replica on ``port``,
+so a request costs no proxy hop and no Ray actor call; Serve's own proxy listens on a spare loopback port.
 
 A request that is not valid JSON, names no observation, has the wrong keys, shapes or dtypes,
 non-finite numbers, or a body over ``max_body_bytes`` gets HTTP 400 with ``{"error": ONE LINE}``; the
@@ -16,7 +22,9 @@ deployment goes on serving.
 from __future__ import annotations
 
 import json
+import os
 import signal
+import socket
 import tempfile
 import threading
 from pathlib import Path
@@ -51,6 +59,8 @@ class PolicyServer:
         self.policy = OnnxPolicy(policy_path)
         self.max_body_bytes = max_body_bytes
         self.rng = np.random.default_rng()
+        self.batch_wait_timeout_s = batch_wait_timeout_s
+        self.in_flight = 0
         # serve.batch wraps the method in an object with these setters; its type hints do not say so.
         self.act_batch.set_max_batch_size(max_batch_size)  # type: ignore[attr-defined]
         self.act_batch.set_batch_wait_timeout_s(batch_wait_timeout_s)  # type: ignore[attr-defined]
@@ -77,11 +87,18 @@ class PolicyServer:
             return JSONResponse({"error": f"no route {path}; routes: POST /act, GET /healthz, GET /spec"}, 404)
         if method != "POST":
             return JSONResponse({"error": f"/act takes POST, not {method}"}, 405)
+        self.in_flight += 1
         try:
-            single, feeds = await self._parse(request)
-        except (BadRequest, BadObservation) as err:
-            return JSONResponse({"error": str(err)}, 400)
-        actions = to_json(await self.act_batch(feeds))
+            try:
+                single, feeds = await self._parse(request)
+            except (BadRequest, BadObservation) as err:
+                return JSONResponse({"error": str(err)}, 400)
+            # Read by serve.batch when this request opens a batch: wait for others only if others are coming.
+            wait_s = self.batch_wait_timeout_s if self.in_flight > 1 else 0.0
+            self.act_batch.set_batch_wait_timeout_s(wait_s)  # type: ignore[attr-defined]
+            actions = to_json(await self.act_batch(feeds))
+        finally:
+            self.in_flight -= 1
         return JSONResponse({"action": actions[0]} if single else {"actions": actions})
 
     async def _parse(self, request: Request) -> tuple[bool, dict[str, np.ndarray]]:
@@ -108,6 +125,41 @@ def _reject_constant(name: str) -> float:
     raise ValueError(f"non-finite number {name}")
 
 
+def throughput_optimized_env(port: int) -> dict[str, str]:
+    """Environment for Serve's throughput-optimised mode with the replica's HTTP server on ``port`` alone.
+
+    Read by the Serve controller and replica processes when they start (Ray workers inherit the driver's
+    environment). No drain period on shutdown: there is no external load balancer to drain from.
+    """
+    return {
+        "RAY_SERVE_THROUGHPUT_OPTIMIZED": "1",
+        "RAY_SERVE_ENABLE_DIRECT_INGRESS": "1",
+        "RAY_SERVE_DIRECT_INGRESS_MIN_HTTP_PORT": str(port),
+        "RAY_SERVE_DIRECT_INGRESS_MAX_HTTP_PORT": str(port + 1),
+        "RAY_SERVE_DIRECT_INGRESS_PORT_RETRY_COUNT": "1",
+        "RAY_SERVE_DIRECT_INGRESS_MIN_DRAINING_PERIOD_S": "0",
+    }
+
+
+def check_port_free(host: str, port: int) -> None:
+    """UsageError (one line) unless ``host:port`` can be bound: checked before Ray starts."""
+    from app.experiment import UsageError
+
+    with socket.socket() as s:
+        try:
+            s.bind((host, port))
+        except OSError as err:
+            raise UsageError(
+                f"--port {port}: {host}:{port} cannot be bound ({err.strerror}); allowed: a free port on --host"
+            ) from None
+
+
+def _spare_port(host: str) -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return int(s.getsockname()[1])
+
+
 def serve_policy(
     source: Path,
     host: str = "127.0.0.1",
@@ -130,11 +182,16 @@ def serve_policy(
             policy_path = Path(tmp) / "policy.onnx"
             export_policy(source, "onnx", policy_path)
         OnnxPolicy(policy_path)  # fail here, before Ray starts, on a bad file
+        check_port_free(host, port)
         stop = stop or threading.Event()
         previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
+        saved_env = dict(os.environ)
+        os.environ.update(throughput_optimized_env(port))
         ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
         try:
-            serve.start(http_options={"host": host, "port": port}, logging_config={"enable_access_log": False})
+            serve.start(
+                http_options={"host": host, "port": _spare_port(host)}, logging_config={"enable_access_log": False}
+            )
             # serve.deployment turns the class into a Deployment (with .bind); its type hints do not say so.
             app = PolicyServer.bind(str(policy_path.resolve()), max_batch_size, batch_wait_timeout_s)  # type: ignore[attr-defined]
             serve.run(app, name="drover-policy", route_prefix="/")
@@ -145,5 +202,7 @@ def serve_policy(
         finally:
             serve.shutdown()
             ray.shutdown()
+            os.environ.clear()
+            os.environ.update(saved_env)
             for s, handler in previous.items():
                 signal.signal(s, handler)

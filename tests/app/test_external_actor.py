@@ -61,7 +61,11 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
             env="CartPole-v1",
             seed=0,
             sample_queue=server.url,
-            overrides={"model": {"actor_hiddens": [32], "critic_hiddens": [32]}},
+            # with the observation filter, whose statistics travel in the weights message as plain arrays
+            overrides={
+                "model": {"actor_hiddens": [32], "critic_hiddens": [32]},
+                "training": {"normalize_observations": True},
+            },
         )
         algo = experiment.build_config().build_algo()
         actor = None

@@ -67,11 +67,14 @@ def test_bad_messages_are_counted_and_skipped(server):
 
 
 def test_weights_are_versioned(server):
+    from algorithms.transport.runner_spec import runner_spec
     from algorithms.transport.trajectory_codec import encode_weights
+    from app.experiment import Experiment
 
     queue = RedisSampleQueue(server.url)
     assert queue.fetch_weights() is None
-    queue.publish_weights(5, encode_weights(5, {}, {}, {"env": "CartPole-v1"}))
+    experiment = runner_spec(Experiment(env="CartPole-v1").build_config())
+    queue.publish_weights(5, encode_weights(5, {}, {}, experiment))
     assert queue.fetch_weights()["weights_version"] == 5
     assert queue.fetch_weights(newer_than=5) is None and queue.fetch_weights(newer_than=4) is not None
 

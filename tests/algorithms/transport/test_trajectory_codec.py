@@ -8,11 +8,14 @@ import msgpack
 import numpy as np
 import pytest
 import tree
+from ray.rllib.core import DEFAULT_MODULE_ID
 from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 
+from algorithms.transport.runner_spec import runner_spec
 from algorithms.transport.trajectory_codec import (
     TRAJECTORIES,
     CodecError,
+    EpisodeSpec,
     decode_episodes,
     decode_weights,
     encode_episodes,
@@ -35,9 +38,10 @@ def test_sampled_episodes_round_trip(env, overrides):
     try:
         runner.sample()
         episodes = runner.sample()  # second call: chunks with a lookback step, some episodes ended
+        spec = EpisodeSpec.from_spaces(*runner.get_spaces()[DEFAULT_MODULE_ID])
     finally:
         runner.stop()
-    header, back = decode_episodes(encode_episodes(episodes, weights_version=7, source="test"))
+    header, back = decode_episodes(encode_episodes(episodes, weights_version=7, source="test"), spec=spec)
     assert header == {"weights_version": 7, "source": "test"} and len(back) == len(episodes)
     for a, b in zip(episodes, back, strict=True):
         assert (len(a), a.t_started, a.t, a.is_terminated, a.is_truncated) == (
@@ -61,11 +65,30 @@ def test_sampled_episodes_round_trip(env, overrides):
 
 def test_weights_round_trip_keeps_arrays_and_tuples():
     module = {"w": np.arange(6, dtype=np.float32).reshape(2, 3)}
-    connectors = {"filter": {"shape": (4,), "mean": "base64text"}}
-    message = decode_weights(encode_weights(3, module, connectors, {"env": "CartPole-v1"}))
+    connectors = {"filter": {"shape": (4,), "clip_by_value": 10.0}}
+    experiment = runner_spec(Experiment(env="CartPole-v1").build_config())
+    message = decode_weights(encode_weights(3, module, connectors, experiment))
     np.testing.assert_array_equal(message["module"]["w"], module["w"])
     assert message["module"]["w"].dtype == np.float32 and message["connectors"]["filter"]["shape"] == (4,)
-    assert message["weights_version"] == 3 and message["experiment"] == {"env": "CartPole-v1"}
+    assert message["weights_version"] == 3 and message["experiment"]["env"] == "CartPole-v1"
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"env": 7},
+        {"num_envs_per_env_runner": 10**6},
+        {"rollout_fragment_length": 0},
+        {"training": {"gamma": 2.0, "normalize_observations": False}},
+        {"env_config": {"x": b"bytes"}},
+        {"extra": 1},
+    ],
+)
+def test_weights_with_a_bad_experiment_section_are_rejected(change):
+    experiment = {**runner_spec(Experiment(env="CartPole-v1").build_config()), **change}
+    with pytest.raises(CodecError, match="experiment") as err:
+        decode_weights(encode_weights(3, {}, {}, experiment))
+    assert err.value.reason == "malformed"
 
 
 def _array_ext(dtype: str, shape: list[int], buffer: bytes) -> msgpack.ExtType:

@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -38,15 +40,14 @@ def _request(url: str, body: bytes | None = None, method: str = "POST") -> tuple
         return status, {"text": text.decode(errors="replace")}
 
 
-@pytest.fixture(scope="module")
-def server(checkpoints, tmp_path_factory):
+@contextlib.contextmanager
+def _running_server(policy_file: Path, *flags: str):
     """``drover serve`` in its own process group on a free loopback port; stopped by SIGINT to that group."""
-    policy_file = tmp_path_factory.mktemp("serve") / "policy.onnx"
-    export_policy(checkpoints["dict"], "onnx", policy_file)
     port = free_port()
-    log = open(policy_file.parent / "serve.log", "w")  # noqa: SIM115
+    log_path = policy_file.parent / f"serve-{port}.log"
+    log = log_path.open("w")
     proc = subprocess.Popen(
-        [sys.executable, "-m", "app", "serve", "--checkpoint", str(policy_file), "--port", str(port)],
+        [sys.executable, "-m", "app", "serve", "--checkpoint", str(policy_file), "--port", str(port), *flags],
         cwd=ROOT,
         stdout=log,
         stderr=subprocess.STDOUT,
@@ -62,9 +63,9 @@ def server(checkpoints, tmp_path_factory):
             except OSError:
                 pass
             if proc.poll() is not None or time.time() > deadline:
-                raise RuntimeError("drover serve did not come up: " + (policy_file.parent / "serve.log").read_text())
+                raise RuntimeError("drover serve did not come up: " + log_path.read_text())
             time.sleep(1)
-        yield url, policy_file
+        yield url
     finally:
         os.killpg(proc.pid, signal.SIGINT)
         try:
@@ -73,6 +74,19 @@ def server(checkpoints, tmp_path_factory):
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
         log.close()
+
+
+@pytest.fixture(scope="module")
+def policy_file(checkpoints, tmp_path_factory) -> Path:
+    path = tmp_path_factory.mktemp("serve") / "policy.onnx"
+    export_policy(checkpoints["dict"], "onnx", path)
+    return path
+
+
+@pytest.fixture(scope="module")
+def server(policy_file):
+    with _running_server(policy_file) as url:
+        yield url, policy_file
 
 
 def _observations(n: int) -> list:
@@ -145,3 +159,33 @@ def test_unknown_routes_and_methods(server):
     url, _ = server
     assert _request(f"{url}/nope", method="GET")[0] == 404
     assert _request(f"{url}/act", method="GET")[0] == 405
+
+
+def test_a_lone_request_pays_no_batch_wait(policy_file):
+    """The batch waits for more requests only while others are in flight: with a 1 s wait, one client's
+    requests still come back at once (a fixed wait would hold each for 1 s)."""
+    body = json.dumps({"observation": to_json(_observations(1)[0])}).encode()
+    with _running_server(policy_file, "--batch-wait-ms", "1000") as url:
+        times = []
+        for _ in range(5):
+            start = time.perf_counter()
+            assert _request(f"{url}/act", body)[0] == 200
+            times.append(time.perf_counter() - start)
+    assert max(times) < 0.5, times
+
+
+def test_a_busy_port_is_refused_before_ray_starts(policy_file):
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = subprocess.run(
+            [sys.executable, "-m", "app", "serve", "--checkpoint", str(policy_file), "--port", str(port)],
+            cwd=ROOT,
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+    assert proc.returncode == 2, proc.stderr
+    assert proc.stderr.strip().count("\n") == 0 and f"--port {port}" in proc.stderr, proc.stderr
+    assert "Started a local Ray instance" not in proc.stdout + proc.stderr
