@@ -152,6 +152,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=10,
         help="iterations between checkpoints (0: only the final one)",
     )
+    t.add_argument(
+        "--keep-checkpoints",
+        type=_number("--keep-checkpoints", int, 1, maximum=10_000),
+        default=3,
+        help="periodic checkpoints kept: the newest N, plus the best-return one and final",
+    )
     t.add_argument("--resume", type=Path, help="checkpoint directory to continue from")
 
     s = sub.add_parser("tune", help="search hyper-parameters with Ray Tune", epilog=TUNE_EXAMPLES, formatter_class=raw)
@@ -232,7 +238,15 @@ def main(argv: list[str] | None = None) -> int:
             stop = StopConditions(args.stop_timesteps, args.stop_return, args.stop_time_s)
             if stop.timesteps is None and stop.episode_return is None and stop.time_s is None:
                 stop.timesteps = experiment.resolved()["stop_timesteps"]
-            summary = train(experiment, stop, args.output, args.checkpoint_every, args.resume, name=args.name)
+            summary = train(
+                experiment,
+                stop,
+                args.output,
+                args.checkpoint_every,
+                args.resume,
+                name=args.name,
+                keep_checkpoints=args.keep_checkpoints,
+            )
             print(
                 f"result: {args.output / 'result.json'} (return {summary['episode_return_mean']}, "
                 f"{summary['env_steps']:,} steps in {summary['wall_s']:.0f} s)"

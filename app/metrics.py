@@ -70,11 +70,13 @@ class IterationMetrics:
 class MetricsTracker:
     """Carries the last known return across iterations in which no episode finished."""
 
-    def __init__(self) -> None:
+    def __init__(self, start_steps: int = 0) -> None:
+        """``start_steps``: the lifetime env steps already done when this run starts (a resumed run)."""
         self.last_return = math.nan
         self.best_return = -math.inf
         self.last_len = math.nan
-        self._last = (0.0, 0, 0)
+        self.start_steps = start_steps
+        self._last = (0.0, start_steps, 0)
 
     def update(self, result: dict[str, Any], wall_s: float) -> IterationMetrics:
         steps = int(_get(result, "env_runners", "num_env_steps_sampled_lifetime", default=0.0) or 0)

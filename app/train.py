@@ -1,7 +1,8 @@
 """``drover train``: run VTracePPO until a stop condition, with progress, results and checkpoints.
 
-Writes into ``--output``: ``progress.csv`` (one row per iteration), ``result.json``, ``checkpoints/``
-(every ``--checkpoint-every`` iterations and at the end), ``tensorboard/`` event files and
+Writes into ``--output``: ``progress.csv`` (one row per iteration), ``result.json`` (atomically),
+``checkpoints/`` (every ``--checkpoint-every`` iterations, the newest ``--keep-checkpoints`` of them and
+the best-return one kept, and ``final`` at the end), ``tensorboard/`` event files and
 ``learning_curve.png``. SIGINT/SIGTERM (``ray job stop``) finish the current iteration, save a final
 checkpoint and exit cleanly.
 """
@@ -17,6 +18,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from app.checkpoints import CheckpointKeeper, write_json_atomic
 from app.dashboard_metrics import DashboardMetrics
 from app.experiment import EXPERIMENT_FILE, Experiment, UsageError
 from app.metrics import IterationMetrics, MetricsTracker, finite_or_none
@@ -102,6 +104,7 @@ def train(
     checkpoint_every: int = 10,
     resume: Path | None = None,
     name: str | None = None,
+    keep_checkpoints: int = 3,
 ) -> dict[str, Any]:
     """Run one experiment; returns what it writes to ``result.json``. ``name`` tags the dashboard
     metrics (default: the output directory's name)."""
@@ -114,14 +117,15 @@ def train(
     ):
         raise UsageError(f"--resume {str(resume)!r}: not an RLlib checkpoint directory")
     config = experiment.build_config()  # validated before any cluster resource starts
-    output.mkdir(parents=True, exist_ok=True)
+    check_output(output)
+    keeper = CheckpointKeeper(keep_checkpoints, protected=resume)
 
     init_ray(num_cpus=experiment.num_env_runners + experiment.num_learners + 2)
     algo = config.build_algo()
     if resume is not None:
         algo.restore_from_path(str(resume.resolve()))
 
-    tracker = MetricsTracker()
+    tracker = MetricsTracker(start_steps=restored_env_steps(algo) if resume is not None else 0)
     dashboard = DashboardMetrics(name or output.resolve().name, experiment.env)
     writer = ProgressWriter(output, total=1.0)
     ckpt_dir = output / "checkpoints"
@@ -139,6 +143,7 @@ def train(
                 reason = stop.reached(last) or stop_signal.received
                 if checkpoint_every and last.iteration % checkpoint_every == 0 and reason is None:
                     checkpoint = save_checkpoint(algo, experiment, ckpt_dir / f"iter_{last.iteration:06d}")
+                    keeper.add(Path(checkpoint), last.episode_return_mean)
         checkpoint = save_checkpoint(algo, experiment, ckpt_dir / "final")
         writer.message(f"stopped ({reason}); checkpoint {checkpoint}")
     finally:
@@ -154,13 +159,36 @@ def train(
         "episode_return_mean": finite_or_none(last.episode_return_mean) if last else None,
         "best_episode_return_mean": finite_or_none(last.best_episode_return_mean) if last else None,
         "wall_s": round(wall, 2),
-        "env_steps_per_s": round((last.env_steps if last else 0) / max(wall, 1e-9), 1),
+        # this run's steps over this run's time (a resumed run's lifetime count includes earlier runs)
+        "env_steps_per_s": round(((last.env_steps if last else 0) - tracker.start_steps) / max(wall, 1e-9), 1),
+        "best_checkpoint": str(keeper.best()) if keeper.best() is not None else None,
         "checkpoint": checkpoint,
         "config": experiment.resolved(),
     }
-    (output / "result.json").write_text(json.dumps(summary, indent=2, default=str))
+    write_json_atomic(output / "result.json", summary)
     plot_learning_curve(output / "progress.csv", output / "learning_curve.png", title=f"VTracePPO on {experiment.env}")
     return summary
+
+
+def check_output(output: Path) -> None:
+    """UsageError (one line) unless ``output`` is, or can be made, a writable directory: before Ray starts."""
+    if output.exists() and not output.is_dir():
+        raise UsageError(f"--output {str(output)!r} is a file; allowed: a directory (created if missing)")
+    try:
+        output.mkdir(parents=True, exist_ok=True)
+        probe = output / ".drover-write-probe"
+        probe.write_text("ok")
+        probe.unlink()
+    except OSError as err:
+        why = f"--output {str(output)!r} is not writable ({err.strerror})"
+        raise UsageError(f"{why}; allowed: a writable directory") from None
+
+
+def restored_env_steps(algo) -> int:
+    """The lifetime env steps of a restored algorithm (its metrics logger is part of the checkpoint)."""
+    from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME
+
+    return int(algo.metrics.peek((ENV_RUNNER_RESULTS, NUM_ENV_STEPS_SAMPLED_LIFETIME), default=0) or 0)
 
 
 def save_checkpoint(algo, experiment: Experiment, path: Path) -> str:

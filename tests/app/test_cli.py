@@ -44,6 +44,9 @@ ROOT = Path(__file__).resolve().parents[2]
         (["tune", "--env", "CartPole-v1", "--search", "lr=uniform:0.1:2"], "--search lr: 2.0 fails"),
         (["tune", "--env", "CartPole-v1", "--scheduler", "pbt"], "pbt needs at least one --search"),
         (["tune", "--env", "CartPole-v1", "--output", "/nonexistent", "--resume"], "--resume: no Tune experiment"),
+        (["train", "--env", "CartPole-v1", "--stop-timesteps", "10", "--output", "/dev/null"], "is a file"),
+        (["train", "--env", "CartPole-v1", "--stop-timesteps", "10", "--output", "/proc/drover"], "not writable"),
+        (["train", "--env", "CartPole-v1", "--keep-checkpoints", "0"], "--keep-checkpoints '0'"),
         (["evaluate", "--checkpoint", "/nonexistent"], "--checkpoint '/nonexistent': not an RLlib checkpoint"),
         (["evaluate", "--checkpoint", "/tmp", "--video", "a.avi"], "--video 'a.avi': allowed suffixes: .mp4, .gif"),
         (["evaluate", "--checkpoint", "/tmp", "--episodes", "0"], "--episodes '0'"),
@@ -104,11 +107,13 @@ def test_short_training_run_writes_results(tmp_path):
             "--env",
             "CartPole-v1",
             "--stop-timesteps",
-            "3000",
+            "8000",
             "--output",
             str(out),
             "--checkpoint-every",
-            "2",
+            "1",
+            "--keep-checkpoints",
+            "1",
             "--set",
             "model.actor_hiddens=[16]",
             "model.critic_hiddens=[16]",
@@ -132,7 +137,13 @@ def test_short_training_run_writes_results(tmp_path):
         "config",
     ):
         assert key in result, key
-    assert result["env_steps"] >= 3000 and Path(result["checkpoint"]).is_dir()
+    assert result["env_steps"] >= 8000 and Path(result["checkpoint"]).is_dir()
+    # one checkpoint per iteration but the last (final instead); the newest and the best-return one kept
+    periodic = sorted(p.name for p in (out / "checkpoints").iterdir() if p.name.startswith("iter_"))
+    assert result["iterations"] >= 4 and 1 <= len(periodic) <= 2, (result["iterations"], periodic)
+    assert f"iter_{result['iterations'] - 1:06d}" in periodic
+    assert set(periodic) <= {f"iter_{result['iterations'] - 1:06d}", Path(result["best_checkpoint"]).name}
+    assert Path(result["best_checkpoint"]).is_dir() and (out / "checkpoints" / "final").is_dir()
     rows = list(csv.DictReader(open(out / "progress.csv")))
     assert len(rows) == result["iterations"] and int(rows[-1]["env_steps"]) == result["env_steps"]
     assert (out / "learning_curve.png").stat().st_size > 1000
