@@ -117,6 +117,8 @@ def train(
     ):
         raise UsageError(f"--resume {str(resume)!r}: not an RLlib checkpoint directory")
     config = experiment.build_config()  # validated before any cluster resource starts
+    if resume is not None:
+        check_resume(resume, experiment)
     check_output(output)
     keeper = CheckpointKeeper(keep_checkpoints, protected=resume)
 
@@ -182,6 +184,36 @@ def check_output(output: Path) -> None:
     except OSError as err:
         why = f"--output {str(output)!r} is not writable ({err.strerror})"
         raise UsageError(f"{why}; allowed: a writable directory") from None
+
+
+RESUME_KEYS = ("env", "preset", "env_config", "model", "training", "num_learners")
+
+
+def check_resume(resume: Path, experiment: Experiment) -> None:
+    """UsageError (one line) when the run would resume a checkpoint of another env or other settings
+    (what its ``drover_experiment.json`` records), before Ray starts."""
+    path = resume / EXPERIMENT_FILE
+    if not path.is_file():
+        raise UsageError(f"--resume {str(resume)!r}: no {EXPERIMENT_FILE} (not written by drover train)")
+    try:
+        saved = json.loads(path.read_text())
+    except (OSError, ValueError) as err:
+        raise UsageError(f"--resume {str(resume)!r}: unreadable {EXPERIMENT_FILE} ({err})") from None
+    now = json.loads(json.dumps(experiment.resolved(), default=str))
+    for key in RESUME_KEYS:
+        a, b = saved.get(key), now.get(key)
+        if isinstance(a, dict) and isinstance(b, dict):
+            diff = sorted(k for k in a.keys() | b.keys() if a.get(k) != b.get(k))
+            if diff:
+                k = diff[0]
+                raise UsageError(
+                    f"--resume {str(resume)!r}: {key}.{k} = {b.get(k)!r} here, {a.get(k)!r} in the checkpoint; "
+                    "allowed: the checkpoint's settings"
+                )
+        elif a != b:
+            raise UsageError(
+                f"--resume {str(resume)!r}: {key} = {b!r} here, {a!r} in the checkpoint; allowed: the checkpoint's"
+            )
 
 
 def restored_env_steps(algo) -> int:

@@ -1,0 +1,74 @@
+"""drover train --resume: refused for another env or settings before Ray starts; a resumed run carries on
+at the return it had (the weights, the connector state and the step count come back)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import signal
+import sys
+from pathlib import Path
+
+import pytest
+
+from app.cli import main
+from tests.app.test_cli import _drover
+
+TINY = ["model.actor_hiddens=[32]", "model.critic_hiddens=[32]"]
+
+
+def _run(args: list[str], timeout: float = 300) -> str:
+    proc = _drover(args)
+    try:
+        stdout, _ = proc.communicate(timeout=timeout)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, stdout[-3000:]
+    return stdout
+
+
+@pytest.mark.slow
+def test_resume_carries_on_at_the_return_it_had_and_refuses_other_settings(tmp_path, capsys, monkeypatch):
+    first = tmp_path / "first"
+    _run(
+        ["train", "--env", "CartPole-v1", "--seed", "0", "--stop-return", "150", "--stop-timesteps", "200000"]
+        + ["--output", str(first), "--checkpoint-every", "1", "--keep-checkpoints", "1", "--set", *TINY]
+    )
+    rows = list(csv.DictReader(open(first / "progress.csv")))
+    periodic = sorted((first / "checkpoints").glob("iter_*"))[-1]  # as if the run had been killed after it
+    at_checkpoint = rows[int(periodic.name.split("_")[1]) - 1]
+    before = float(at_checkpoint["episode_return_mean"])
+    assert before > 100, rows[-1]
+
+    # another env or other settings: one line, exit 2, nothing started
+    import app.train
+
+    monkeypatch.setattr(app.train, "init_ray", lambda *a, **k: (_ for _ in ()).throw(AssertionError("Ray started")))
+    for argv, message in (
+        (["--env", "Pendulum-v1"], "env = 'Pendulum-v1' here, 'CartPole-v1' in the checkpoint"),
+        (["--env", "CartPole-v1", "--set", *TINY, "lr=0.1"], "training.lr = 0.1 here"),
+        (["--env", "CartPole-v1", "--set", "model.actor_hiddens=[64]", "model.critic_hiddens=[32]"], "model.actor"),
+    ):
+        with pytest.raises(SystemExit) as exc:
+            sys.exit(main(["train", *argv, "--resume", str(periodic), "--stop-timesteps", "10"]))
+        err = capsys.readouterr().err.strip()
+        assert exc.value.code == 2 and message in err and len(err.splitlines()) == 1, err
+    monkeypatch.undo()
+
+    second = tmp_path / "second"
+    steps_at_checkpoint = int(at_checkpoint["env_steps"])
+    _run(
+        ["train", "--env", "CartPole-v1", "--seed", "0", "--resume", str(periodic), "--output", str(second)]
+        + ["--stop-timesteps", str(steps_at_checkpoint + 6000), "--set", *TINY]
+    )
+    resumed = list(csv.DictReader(open(second / "progress.csv")))
+    after = float(resumed[0]["episode_return_mean"])
+    # within noise of the return at the checkpoint (a fresh policy returns ~22), not a restart from scratch
+    assert after > 0.5 * before and after > 80, (before, [r["episode_return_mean"] for r in resumed])
+    assert int(resumed[0]["env_steps"]) > steps_at_checkpoint  # the step count continues
+    result = json.loads((second / "result.json").read_text())
+    this_run = result["env_steps"] - steps_at_checkpoint
+    assert result["env_steps_per_s"] <= 1.5 * this_run / result["wall_s"], result  # this run's steps only
+    assert Path(result["checkpoint"]).is_dir()
