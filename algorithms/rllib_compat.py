@@ -125,6 +125,7 @@ class IMPALALearnerInternals:
     _num_updates: int
     _agg_event: threading.Event
     _weights_seq_no: int
+    _dropped_pending: int = 0  # Drover's: batches evicted from the in-queue, not yet counted
 
     def install_learner_thread_in_queue(self, queue: Any) -> None:
         """Use ``queue`` as the learner thread's in-queue (call before ``IMPALALearner.build``, which keeps
@@ -149,14 +150,28 @@ class IMPALALearnerInternals:
         """The event ``IMPALALearner.update()`` waits on every ``broadcast_interval`` calls."""
         self._agg_event = event
 
-    def count_update_done(self) -> None:
-        """Count one batch toward the aggregation ``IMPALALearner.update()`` waits for, as the learner
-        thread does after each update (without its metrics reduce and state broadcast)."""
+    def count_dropped_batch(self) -> None:
+        """Note a batch evicted from the in-queue (it will never reach the learner thread)."""
         with self._num_updates_lock:
-            self._num_updates += 1
-            if self._num_updates >= impala_learner.BATCHES_PER_AGGREGATION:
-                self._num_updates = 0
-                self._agg_event.set()
+            self._dropped_pending += 1
+
+    def fold_dropped_batches(self) -> None:
+        """In the learner thread, after an update and before IMPALA counts it: count the evicted batches
+        toward the aggregation ``IMPALALearner.update()`` waits for (or that wait could never end), so
+        the aggregation — metrics reduce, state to the driver, results event — stays the learner
+        thread's own. IMPALA aggregates when its counter, after its own +1, *equals* the interval, so
+        at most ``interval - 1 - counter`` are folded now; the rest wait for the next update."""
+        with self._num_updates_lock:
+            self._num_updates, self._dropped_pending = fold_dropped(
+                self._num_updates, self._dropped_pending, impala_learner.BATCHES_PER_AGGREGATION
+            )
+
+
+def fold_dropped(num_updates: int, pending: int, per_aggregation: int) -> tuple[int, int]:
+    """``(num_updates, pending)`` after counting as many pending drops as fit before the next update's +1."""
+    room = max(per_aggregation - 1 - num_updates, 0)
+    taken = min(pending, room)
+    return num_updates + taken, pending - taken
 
 
 def learner_weights_seq_no(learner: Learner) -> int:

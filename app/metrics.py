@@ -62,6 +62,8 @@ class IterationMetrics:
     entropy: float
     vf_loss: float
     policy_loss: float
+    skipped_updates: int = 0  # non-finite loss or gradient: the optimizer step was skipped
+    non_finite_env_steps: int = 0  # NaN/inf observations or rewards repaired by the runners
 
     def row(self) -> dict[str, Any]:
         return asdict(self)
@@ -110,4 +112,8 @@ class MetricsTracker:
             entropy=_get(result, *learner, "entropy"),
             vf_loss=_get(result, *learner, "vf_loss"),
             policy_loss=_get(result, *learner, "policy_loss"),
+            skipped_updates=int(
+                _get(result, "learners", "__all_modules__", "num_updates_skipped_non_finite", default=0)
+            ),
+            non_finite_env_steps=int(_get(result, "env_runners", "num_env_steps_non_finite", default=0)),
         )

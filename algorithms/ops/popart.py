@@ -36,7 +36,7 @@ class PopArt:
         sums = torch.stack([targets.sum(), (targets**2).sum(), torch.tensor(float(targets.numel()), dtype=mean.dtype)])
         if dist.is_available() and dist.is_initialized():  # several learners: every rank joins, one set of statistics
             dist.all_reduce(sums)
-        if sums[2] == 0:
+        if sums[2] == 0 or not bool(torch.isfinite(sums).all()):  # nothing, or a poisoned batch: no change
             return
         old_mean, old_std = mean.clone(), std.clone()
         new_mean = (1 - self.beta) * old_mean + self.beta * sums[0] / sums[2]

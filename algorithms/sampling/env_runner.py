@@ -22,7 +22,8 @@ three things that cost time on every vector step and change nothing are skipped:
   and hands the same batch to the module: RLlib's loop otherwise, for ``num_timesteps`` sampling with
   the module's actions (whole episodes, random actions and other pipelines use RLlib's ``_sample``).
 
-A runner in its own Ray actor process also calls ``gc.freeze()`` once set up: the objects the imports
+Every vector step also goes through ``FiniteEnvOutputs`` (NaN/inf observation and reward entries → 0,
+counted). A runner in its own Ray actor process also calls ``gc.freeze()`` once set up: the objects the imports
 and set-up made (torch, Ray, MuJoCo) leave the collector's generations, so a full collection scans only
 what sampling made. What each of these is worth: ``docs/performance-notes.md``.
 """
@@ -48,6 +49,7 @@ from ray.rllib.utils.spaces.space_utils import unbatch
 
 from algorithms.rllib_compat import EnvRunnerInternals
 from algorithms.sampling.batched_connectors import BatchedObservations
+from algorithms.sampling.finite_env_outputs import FiniteEnvOutputs
 from algorithms.sampling.observation_filter import BatchMeanStdFilter
 
 _PER_ENV_INFOS = "drover_per_env_infos"
@@ -104,8 +106,21 @@ class VectorEnvRunner(EnvRunnerInternals, SingleAgentEnvRunner):
             # The vector env RLlib built (and passed to ``on_environment_created``) stays the same
             # object; its class becomes the subclass that only overrides ``_add_info``.
             vec.__class__ = ListInfoSyncVectorEnv
-            self.env = ListInfos(vec)
+            self.guard = FiniteEnvOutputs(vec)
+            self.env = ListInfos(self.guard)
+        elif isinstance(self.env, DictInfoToList):
+            self.guard = self.env.env = FiniteEnvOutputs(self.env.env)
+        self._non_finite_logged = 0
         self._episode_callbacks: dict[str, bool] = {}
+
+    @override(SingleAgentEnvRunner)
+    def get_metrics(self) -> Any:
+        guard = getattr(self, "guard", None)
+        if guard is not None:
+            new = guard.num_non_finite_steps - self._non_finite_logged
+            self._non_finite_logged = guard.num_non_finite_steps
+            self.metrics.log_value("num_env_steps_non_finite", new, reduce="lifetime_sum")
+        return super().get_metrics()
 
     def _episode_callback_registered(self, which: str) -> bool:
         """Whether a callback object overrides ``which`` or a ``callbacks_<which>`` function is set."""

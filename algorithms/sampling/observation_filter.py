@@ -63,10 +63,12 @@ class BatchMeanStdFilter(MeanStdFilterInternals, MeanStdFilter):
         """Push the rows of ``obs`` ([B, *shape], one newest observation per episode) into ``filt``'s
         statistics (when this filter updates them), then ``clip((x − μ) / (σ + ε), −c, c)`` per row."""
         dtype = obs.dtype
-        if self.updates_stats and len(obs):
-            moments = batch_moments(obs)
-            push_batch(filt.running_stats, obs, moments)
-            push_batch(filt.buffer, obs, moments)
+        finite = np.isfinite(obs).reshape(len(obs), -1).all(axis=1)
+        if self.updates_stats and finite.any():
+            rows = obs if finite.all() else obs[finite]  # a NaN/inf row would poison μ and σ for good
+            moments = batch_moments(rows)
+            push_batch(filt.running_stats, rows, moments)
+            push_batch(filt.buffer, rows, moments)
         x = obs
         if filt.demean:
             x = x - filt.running_stats.mean
@@ -74,6 +76,8 @@ class BatchMeanStdFilter(MeanStdFilterInternals, MeanStdFilter):
             x = x / (filt.running_stats.std + SMALL_NUMBER)
         if filt.clip:
             x = np.clip(x, -filt.clip, filt.clip)
+        if not finite.all():
+            x = np.nan_to_num(x, nan=0.0, posinf=filt.clip or 0.0, neginf=-(filt.clip or 0.0))
         return x.astype(dtype)
 
     @override(ConnectorV2)

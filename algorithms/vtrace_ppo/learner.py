@@ -52,6 +52,36 @@ class InProcessEpisodes(list):
     a ref would cost a ``ray.put`` (serialise into the object store) and a ``ray.get`` in the same process."""
 
 
+class BatchStatistics:
+    """The value targets ``v_s`` and KL terms of every minibatch of one batch's update (all passes), so
+    that PopArt and the adaptive β see the whole batch, not its last minibatch."""
+
+    def __init__(self) -> None:
+        self.targets: list[torch.Tensor] = []
+        self.kls: list[torch.Tensor] = []
+        self.weights: list[int] = []
+
+    def add(self, targets: torch.Tensor, kl: torch.Tensor) -> None:
+        self.targets.append(targets.detach())
+        self.kls.append(kl.detach())
+        self.weights.append(int(targets.numel()))
+
+    def whole_batch(self) -> tuple[torch.Tensor, float]:
+        """All targets, and the minibatches' KL means weighted by their step counts; a minibatch with a
+        non-finite target or KL (its update was skipped) is left out."""
+        keep = [
+            i
+            for i, (t, k) in enumerate(zip(self.targets, self.kls, strict=True))
+            if torch.isfinite(t).all() and torch.isfinite(k)
+        ]
+        if not keep:
+            return torch.zeros(0), 0.0
+        targets = torch.cat([self.targets[i] for i in keep])
+        w = torch.tensor([self.weights[i] for i in keep], dtype=torch.float32).clamp(min=1e-8)
+        kls = torch.stack([self.kls[i] for i in keep]).float().cpu()
+        return targets, float((kls * w).sum() / w.sum())
+
+
 class _ResultsReady(threading.Event):
     """The learner thread sets this when it has results; ``IMPALALearner.update()`` waits on it every
     ``broadcast_interval`` calls. Here that wait only looks, so a driver that hosts the learner goes on
@@ -84,14 +114,13 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
             self.replace_results_event(_ResultsReady())
         self._popart: dict[str, PopArt] = {}
         self._kl_coeff: dict[str, float] = {}
-        self._last_targets: dict[str, torch.Tensor] = {}
-        self._last_kl: dict[str, torch.Tensor] = {}
+        self._batch_stats: dict[str, BatchStatistics] = {}
         self._queue_dropped_logged = 0
 
     def _count_dropped_batch_as_done(self, item: Any) -> None:
-        """An evicted batch never reaches the learner thread: count it toward the aggregation that
-        ``IMPALALearner.update()`` waits for, or that wait would never end."""
-        self.count_update_done()
+        """An evicted batch never reaches the learner thread: the thread counts it after its next update
+        (``fold_dropped_batches``)."""
+        self.count_dropped_batch()
 
     @override(IMPALALearner)
     def update(self, training_data: TrainingData, **kwargs):
@@ -197,8 +226,7 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
             rho_bar = config.vtrace_clip_rho_threshold
             rho_clipped = (ratio > rho_bar).float() if rho_bar is not None else torch.zeros_like(ratio)
             explained_var = 1.0 - torch.var((vt.vs - values)[mask > 0]) / torch.var(vt.vs[mask > 0]).clamp(min=1e-8)
-        self._last_targets[module_id] = vt.vs[weights > 0].detach()
-        self._last_kl[module_id] = kl.detach()  # read (one device sync) only when β adapts
+        self._batch_stats.setdefault(module_id, BatchStatistics()).add(vt.vs[weights > 0], kl)
         self.metrics.log_dict(
             {
                 "policy_loss": policy_loss,
@@ -224,17 +252,16 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
     def after_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
         super().after_gradient_based_update(timesteps=timesteps)
         self.metrics.log_value((ALL_MODULES, "num_learner_updates"), 1, reduce="lifetime_sum")
-        for mid in list(self._last_targets):
+        for mid in list(self._batch_stats):
             cfg = self.config.get_config_for_module(mid)
             module = self.module[mid].unwrapped()
-            targets = self._last_targets.pop(mid)
+            targets, kl = self._batch_stats.pop(mid).whole_batch()
             if cfg.normalize_values:  # also with no targets: every rank must join PopArt's all-reduce
                 popart = self._popart.setdefault(mid, PopArt(beta=cfg.value_norm_beta))
                 popart.update(targets, module.value_mean, module.value_std, module.critic[-1])
             if cfg.use_kl_loss:
-                self._kl_coeff[mid] = adapt_kl_coeff(
-                    self._kl_coeff.get(mid, cfg.kl_coeff), float(self._last_kl[mid]), cfg.kl_target
-                )
+                self._kl_coeff[mid] = adapt_kl_coeff(self._kl_coeff.get(mid, cfg.kl_coeff), kl, cfg.kl_target)
+        self.fold_dropped_batches()
 
     # --- state, read or set while the learner thread trains ----------------------------------------
     @override(TorchLearner)
@@ -244,6 +271,17 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
         changed in place under autograd kill the learner thread, and training stops."""
         with self.model_lock:
             return super()._update(batch)
+
+    @override(TorchLearner)
+    def apply_gradients(self, gradients_dict: dict[Any, torch.Tensor]) -> None:
+        """Skip the optimizer step (and count it) when any gradient is NaN or ±inf: RLlib's would zero
+        them and step anyway, which moves Adam's moments and the weights on a poisoned batch. With
+        several learners the gradients are all-reduced first, so every rank skips the same step."""
+        grads = [g for g in gradients_dict.values() if g is not None]
+        if grads and not bool(torch.stack([torch.isfinite(g).all() for g in grads]).all()):
+            self.metrics.log_value((ALL_MODULES, "num_updates_skipped_non_finite"), 1, reduce="lifetime_sum")
+            return
+        super().apply_gradients(gradients_dict)
 
     @override(Learner)
     def get_state(self, *args, **kwargs) -> dict[str, Any]:

@@ -278,12 +278,9 @@ class VTracePPO(IMPALA):
 
     # --- restore ------------------------------------------------------------------------------------
     @override(IMPALA)
-    def restore_from_path(self, path, *args, **kwargs) -> None:
-        super().restore_from_path(path, *args, **kwargs)
-        self.push_restored_state_to_env_runners()
-
-    @override(IMPALA)
     def set_state(self, state: dict[str, Any]) -> None:
+        """Also the last step of ``restore_from_path`` (RLlib's restores the components, then calls
+        this with the algorithm's own state), so a restore pushes to the runners once."""
         super().set_state(state)
         self.push_restored_state_to_env_runners()
 

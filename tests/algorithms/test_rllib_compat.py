@@ -218,3 +218,23 @@ def test_every_override_in_an_rllib_subclass_is_marked():
             if not marked:
                 unmarked.append(f"{cls.__name__}.{node.name}")
     assert not unmarked, "overrides without @override(Parent): " + ", ".join(unmarked)
+
+
+def test_dropped_batches_fold_into_the_aggregation_count_without_skipping_it():
+    """IMPALA's thread aggregates when its counter, after +1, equals the interval: drops are folded only
+    up to one short of it, the rest carried to the next update."""
+    from algorithms.rllib_compat import fold_dropped
+
+    assert fold_dropped(0, 0, 4) == (0, 0)
+    assert fold_dropped(0, 2, 4) == (2, 0)  # the next update's +1 makes 3
+    assert fold_dropped(1, 5, 4) == (3, 3)  # +1 → 4: aggregate; 3 left for later
+    assert fold_dropped(0, 7, 1) == (0, 7)  # interval 1: every update aggregates anyway
+    # any number of drops between updates: every interval's aggregation still happens
+    counter, pending, aggregations = 0, 0, 0
+    for drops in [3, 0, 9, 1, 0, 0, 5]:
+        pending += drops
+        counter, pending = fold_dropped(counter, pending, 4)
+        counter += 1  # IMPALA's own +1 for the update
+        if counter == 4:
+            counter, aggregations = 0, aggregations + 1
+    assert aggregations >= 4

@@ -47,3 +47,18 @@ def test_connector_matches_rllibs_filter_step_by_step():
                 e.add_env_step(o.copy(), 0, 0.0)
     state_a, state_b = ours.get_state(), theirs.get_state()
     assert state_a.keys() == state_b.keys()
+
+
+def test_non_finite_rows_are_not_taken_in_and_normalise_to_finite_values():
+    space = gym.spaces.Box(-np.inf, np.inf, (3,), np.float32)
+    rng = np.random.default_rng(2)
+    poisoned, clean = BatchMeanStdFilter(), BatchMeanStdFilter()
+    poisoned.input_observation_space = clean.input_observation_space = space
+    good = rng.normal(1.0, 2.0, size=(50, 3)).astype(np.float32)
+    bad = np.array([[np.nan, 0.0, 0.0], [np.inf, 1.0, 1.0]], dtype=np.float32)
+    f_poisoned, f_clean = poisoned.agent_filters()[None], clean.agent_filters()[None]
+    out = poisoned.normalize_batch(f_poisoned, np.concatenate([good[:25], bad, good[25:]]))
+    clean.normalize_batch(f_clean, good)
+    np.testing.assert_allclose(f_poisoned.running_stats.mean, f_clean.running_stats.mean, rtol=1e-6)
+    np.testing.assert_allclose(f_poisoned.running_stats.std, f_clean.running_stats.std, rtol=1e-6)
+    assert f_poisoned.running_stats.num_pushes == 50 and np.isfinite(out).all()

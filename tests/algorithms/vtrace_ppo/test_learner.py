@@ -39,3 +39,21 @@ def test_object_refs_alone_are_left_to_rllib(ray_local, monkeypatch):
     refs = [ray_local.put([_Episode(0)])]
     td = _update(monkeypatch, TrainingData(episodes_refs=refs))
     assert td.episodes_refs == refs and td.episodes is None
+
+
+def test_batch_statistics_cover_every_minibatch():
+    """PopArt and the adaptive β take the whole batch: two minibatches with different targets and KLs."""
+    import torch
+
+    from algorithms.ops.popart import PopArt
+    from algorithms.vtrace_ppo.learner import BatchStatistics
+
+    stats = BatchStatistics()
+    stats.add(torch.full((30,), 10.0), torch.tensor(0.1))
+    stats.add(torch.full((10,), -10.0), torch.tensor(0.5))
+    targets, kl = stats.whole_batch()
+    assert targets.numel() == 40 and abs(kl - (30 * 0.1 + 10 * 0.5) / 40) < 1e-6
+    mean, std, head = torch.zeros(1), torch.ones(1), torch.nn.Linear(4, 1)
+    PopArt(beta=1.0).update(targets, mean, std, head)  # β = 1: the statistics become the batch's
+    assert abs(float(mean) - 5.0) < 1e-4  # (30·10 − 10·10) / 40, not the last minibatch's −10
+    assert BatchStatistics().whole_batch()[0].numel() == 0

@@ -288,3 +288,71 @@ def test_redis_samples_reach_the_drivers_learner_by_reference_and_remote_learner
     assert result["sample_queue"]["num_env_steps_received"] > 0
     assert handed and set(handed) == {InProcessEpisodes if num_learners == 0 else ray.ObjectRef}
     assert np.isfinite(learner(result)["policy_loss"])
+
+
+def _finite_learner_state(algo) -> bool:
+    import numpy as np
+
+    state = algo.learner_group.get_state(components="learner/rl_module")["learner"]["rl_module"]["default_policy"]
+    return all(np.isfinite(np.asarray(v)).all() for v in state.values())
+
+
+def _filter_finite(algo) -> bool:
+    import numpy as np
+    from ray.rllib.utils.filter import RunningStat
+
+    state = algo.env_runner_group.foreach_env_runner(
+        lambda r: r.get_state(components="env_to_module_connector"), local_env_runner=False
+    )[0]["env_to_module_connector"]
+    stats = [s for agent in state["BatchMeanStdFilter"].values() for s in agent["running_stats"]]
+    return bool(stats) and all(np.isfinite(RunningStat.from_state(s).mean).all() for s in stats)
+
+
+@pytest.mark.slow
+def test_non_finite_env_outputs_never_reach_the_filter_or_the_weights(ray_local):
+    """1 % NaN observation entries and 0.5 % infinite rewards: repaired and counted by the runner, the
+    observation filter and PopArt stay finite, and CartPole still learns."""
+    from ray.tune.registry import register_env
+
+    from tests.algorithms.flaky_env import FlakyCartPole
+
+    register_env("FlakyCartPole", lambda cfg: FlakyCartPole(cfg))
+    config = small_config(
+        "FlakyCartPole", {"nan_obs": 0.01, "inf_reward": 0.005, "seed": 0}, normalize_observations=True
+    ).debugging(seed=0)
+    algo = config.build_algo()
+    try:
+        result = train_until(algo, lambda r: r["env_runners"].get("episode_return_mean", 0) > 60, max_iters=60)
+        assert result["env_runners"]["num_env_steps_non_finite"] > 0
+        assert result["env_runners"]["episode_return_mean"] > 60  # random ≈ 22
+        assert _finite_learner_state(algo) and _filter_finite(algo)
+    finally:
+        algo.stop()
+
+
+def test_a_non_finite_loss_skips_its_update_and_is_counted(ray_local, monkeypatch):
+    """The driver's learner (same process): every other minibatch loss made NaN. Those updates are
+    skipped and counted; the weights stay finite and the other updates go on."""
+    import algorithms.vtrace_ppo.learner as learner_module
+
+    calls = {"n": 0}
+    real = learner_module.clipped_surrogate_loss
+
+    def poisoned(*args, **kwargs):
+        loss, clip_fraction = real(*args, **kwargs)
+        calls["n"] += 1
+        return (loss * float("nan") if calls["n"] % 2 else loss), clip_fraction
+
+    monkeypatch.setattr(learner_module, "clipped_surrogate_loss", poisoned)
+    algo = small_config(normalize_values=True).build_algo()
+    try:
+        result = train_until(
+            algo,
+            lambda r: r.get("learners", {}).get("__all_modules__", {}).get("num_updates_skipped_non_finite", 0) > 3,
+        )
+        modules = result["learners"]["__all_modules__"]
+        assert modules["num_updates_skipped_non_finite"] > 3
+        assert _finite_learner_state(algo)
+        assert calls["n"] > 2 * modules["num_updates_skipped_non_finite"] - 2  # the others stepped
+    finally:
+        algo.stop()
