@@ -64,6 +64,7 @@ class IterationMetrics:
     policy_loss: float
     skipped_updates: int = 0  # non-finite loss or gradient: the optimizer step was skipped
     non_finite_env_steps: int = 0  # NaN/inf observations or rewards repaired by the runners
+    env_runner_restarts: int = 0  # remote env runners restarted after a failure (lifetime)
 
     def row(self) -> dict[str, Any]:
         return asdict(self)
@@ -116,4 +117,5 @@ class MetricsTracker:
                 _get(result, "learners", "__all_modules__", "num_updates_skipped_non_finite", default=0)
             ),
             non_finite_env_steps=int(_get(result, "env_runners", "num_env_steps_non_finite", default=0)),
+            env_runner_restarts=int(_get(result, "fault_tolerance", "num_remote_worker_restarts", default=0)),
         )

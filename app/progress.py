@@ -28,9 +28,18 @@ def progress_line(m: IterationMetrics, eta_s: float) -> str:
     ret = "n/a" if math.isnan(m.episode_return_mean) else f"{m.episode_return_mean:.1f}"
     best = "" if math.isnan(m.best_episode_return_mean) else f" (best {m.best_episode_return_mean:.1f})"
     lag = "n/a" if math.isnan(m.policy_lag_mean) else f"{m.policy_lag_mean:.1f}"
+    faults = [
+        f"{n:,} {what}"
+        for n, what in (
+            (m.env_runner_restarts, "runner restarts"),
+            (m.skipped_updates, "skipped updates"),
+            (m.non_finite_env_steps, "non-finite env steps"),
+        )
+        if n
+    ]
     return (
         f"iter {m.iteration} | {m.env_steps:,} steps | {m.env_steps_per_s:,.0f} steps/s | return {ret}{best} | "
-        f"lag {lag} | ETA {format_eta(eta_s)}"
+        f"lag {lag} | ETA {format_eta(eta_s)}" + "".join(f" | {f}" for f in faults)
     )
 
 

@@ -163,6 +163,7 @@ def train(
         "wall_s": round(wall, 2),
         "skipped_updates": last.skipped_updates if last else 0,
         "non_finite_env_steps": last.non_finite_env_steps if last else 0,
+        "env_runner_restarts": last.env_runner_restarts if last else 0,
         # this run's steps over this run's time (a resumed run's lifetime count includes earlier runs)
         "env_steps_per_s": round(((last.env_steps if last else 0) - tracker.start_steps) / max(wall, 1e-9), 1),
         "best_checkpoint": str(keeper.best()) if keeper.best() is not None else None,

@@ -161,6 +161,14 @@ SETTINGS: tuple[Setting, ...] = (
         "num_gpu_loader_threads", 1, "an int >= 1", "host-to-GPU loader threads per learner", "learners", added=False
     ),
     Setting(
+        "delay_between_env_runner_restarts_s",
+        2.0,
+        "a number >= 0",
+        "wait before probing a failed env runner for its restart (RLlib: 60 s)",
+        "fault_tolerance",
+        added=False,
+    ),
+    Setting(
         "min_time_s_per_iteration",
         1,
         "a number >= 0",

@@ -205,6 +205,14 @@ class VTracePPO(IMPALA):
     # --- Redis transport --------------------------------------------------------------------------
     @override(IMPALA)
     def _sample_and_get_connector_states(self):
+        if self.config.num_env_runners > 0 and self.env_runner_group.num_healthy_remote_workers() == 0:
+            # Every remote runner is down (killed, or its node lost): RLlib would sample on the driver's
+            # local runner, which has no env, and end the run. Wait for the restart instead (RLlib
+            # restores failed runners before each training step; a restored runner pulls the current
+            # weights and connector state from the state server before it samples).
+            time.sleep(0.2)
+            self.metrics.log_value("num_training_steps_without_runners", 1, reduce="lifetime_sum")
+            return [], [], [], set()
         refs, states, runner_metrics, indices = super()._sample_and_get_connector_states()
         if self._redis is None:
             return refs, states, runner_metrics, indices

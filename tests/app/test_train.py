@@ -72,3 +72,53 @@ def test_resume_carries_on_at_the_return_it_had_and_refuses_other_settings(tmp_p
     this_run = result["env_steps"] - steps_at_checkpoint
     assert result["env_steps_per_s"] <= 1.5 * this_run / result["wall_s"], result  # this run's steps only
     assert Path(result["checkpoint"]).is_dir()
+
+
+def _latest_row(path: Path) -> dict | None:
+    try:
+        rows = list(csv.DictReader(open(path)))
+    except OSError:
+        return None
+    return rows[-1] if rows else None
+
+
+@pytest.mark.slow
+def test_a_killed_env_runner_is_restarted_and_training_goes_on(tmp_path):
+    """kill -9 of the only env runner, twice: RLlib restarts the actor, it rebuilds its env and pulls the
+    current weights and filter state, training continues, and the restarts are reported."""
+    import time
+
+    import psutil
+
+    out = tmp_path / "run"
+    proc = _drover(
+        ["train", "--env", "CartPole-v1", "--seed", "0", "--stop-timesteps", "150000", "--output", str(out)]
+        + ["--set", *TINY, "normalize_observations=true"]
+    )
+    kills, returns_at_kill = 0, []
+    try:
+        deadline = time.time() + 400
+        while kills < 2 and time.time() < deadline and proc.poll() is None:
+            row = _latest_row(out / "progress.csv")
+            if row and int(row["env_steps"]) > 20_000 * (kills + 1) and int(row["env_runner_restarts"]) == kills:
+                runners = [
+                    p
+                    for p in psutil.Process(proc.pid).children(recursive=True)  # this run's own processes only
+                    if any("VectorEnvRunner" in part for part in p.cmdline())
+                ]
+                assert len(runners) == 1, runners
+                runners[0].kill()
+                kills += 1
+                returns_at_kill.append(float(row["episode_return_mean"]))
+            time.sleep(0.5)
+        stdout, _ = proc.communicate(timeout=400)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert kills == 2 and proc.returncode == 0, stdout[-3000:]
+    result = json.loads((out / "result.json").read_text())
+    assert result["env_runner_restarts"] >= 2 and result["env_steps"] >= 150_000
+    assert "runner restarts" in stdout
+    # learning went on after the restarts (no learner state lost): the final return is above the return
+    # at the first kill, and well above a random policy's ~22
+    assert result["episode_return_mean"] > max(returns_at_kill[0], 60), (returns_at_kill, result)
