@@ -87,7 +87,14 @@ PRIVATE_METHODS: dict[tuple[type, str], tuple[str, ...]] = {
 # Private attributes Drover reads or writes: the class that assigns them (``self.<name> = ...``) → names.
 PRIVATE_ATTRIBUTES: dict[type, tuple[str, ...]] = {
     Learner: ("_weights_seq_no",),
-    IMPALALearner: ("_learner_thread_in_queue", "_model_io_lock", "_num_updates_lock", "_num_updates", "_agg_event"),
+    IMPALALearner: (
+        "_learner_thread_in_queue",
+        "_learner_thread",
+        "_model_io_lock",
+        "_num_updates_lock",
+        "_num_updates",
+        "_agg_event",
+    ),
     SingleAgentEnvRunner: (
         "_weights_seq_no",
         "_cached_to_module",
@@ -120,6 +127,7 @@ class IMPALALearnerInternals:
     """Mixin (before ``IMPALATorchLearner``) naming the parts of IMPALA's learner thread Drover uses."""
 
     _learner_thread_in_queue: Any
+    _learner_thread: threading.Thread
     _model_io_lock: threading.RLock
     _num_updates_lock: threading.Lock
     _num_updates: int
@@ -131,6 +139,11 @@ class IMPALALearnerInternals:
         """Use ``queue`` as the learner thread's in-queue (call before ``IMPALALearner.build``, which keeps
         an in-queue that already exists)."""
         self._learner_thread_in_queue = queue
+
+    def learner_thread_alive(self) -> bool:
+        """Whether IMPALA's learner thread still runs (an exception in the loss ends it silently)."""
+        thread = getattr(self, "_learner_thread", None)
+        return thread is None or thread.is_alive()
 
     @property
     def learner_thread_in_queue(self) -> Any:

@@ -13,6 +13,7 @@ from app.evaluate import VIDEO_SUFFIXES
 from app.experiment import Experiment, UsageError, parse_overrides
 from app.placement import PLACEMENTS
 from app.presets import PRESETS
+from app.train import TrainingFailed
 from app.tune_search import DISTRIBUTIONS, SCHEDULERS
 
 EXPORT_FORMATS = ("onnx", "torchscript")  # app.policy.export.FORMATS, without importing torch here
@@ -303,4 +304,7 @@ def main(argv: list[str] | None = None) -> int:
     except UsageError as err:
         print(f"drover: error: {err}", file=sys.stderr)
         return 2
+    except TrainingFailed as err:
+        print(f"drover: error: {err}", file=sys.stderr)
+        return 1
     return 0

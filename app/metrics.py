@@ -65,6 +65,7 @@ class IterationMetrics:
     skipped_updates: int = 0  # non-finite loss or gradient: the optimizer step was skipped
     non_finite_env_steps: int = 0  # NaN/inf observations or rewards repaired by the runners
     env_runner_restarts: int = 0  # remote env runners restarted after a failure (lifetime)
+    env_step_failures: int = 0  # env steps that raised (the runner's envs recreated each time; lifetime)
 
     def row(self) -> dict[str, Any]:
         return asdict(self)
@@ -118,4 +119,5 @@ class MetricsTracker:
             ),
             non_finite_env_steps=int(_get(result, "env_runners", "num_env_steps_non_finite", default=0)),
             env_runner_restarts=int(_get(result, "fault_tolerance", "num_remote_worker_restarts", default=0)),
+            env_step_failures=int(_get(result, "env_runners", "num_env_step_failures", default=0)),
         )

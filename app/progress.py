@@ -32,6 +32,7 @@ def progress_line(m: IterationMetrics, eta_s: float) -> str:
         f"{n:,} {what}"
         for n, what in (
             (m.env_runner_restarts, "runner restarts"),
+            (m.env_step_failures, "env step failures"),
             (m.skipped_updates, "skipped updates"),
             (m.non_finite_env_steps, "non-finite env steps"),
         )

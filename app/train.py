@@ -135,19 +135,26 @@ def train(
     reason = None
     start = time.perf_counter()
     last: IterationMetrics | None = None
+    error: str | None = None
     try:
         with _StopSignal() as stop_signal:
-            while reason is None:
-                result = algo.train()
-                last = tracker.update(result, time.perf_counter() - start)
-                writer.write(last, stop.eta_s(last), completed=stop.fraction(last))
-                dashboard.record(last)
-                reason = stop.reached(last) or stop_signal.received
-                if checkpoint_every and last.iteration % checkpoint_every == 0 and reason is None:
-                    checkpoint = save_checkpoint(algo, experiment, ckpt_dir / f"iter_{last.iteration:06d}")
-                    keeper.add(Path(checkpoint), last.episode_return_mean)
-        checkpoint = save_checkpoint(algo, experiment, ckpt_dir / "final")
-        writer.message(f"stopped ({reason}); checkpoint {checkpoint}")
+            try:
+                while reason is None:
+                    result = algo.train()
+                    last = tracker.update(result, time.perf_counter() - start)
+                    writer.write(last, stop.eta_s(last), completed=stop.fraction(last))
+                    dashboard.record(last)
+                    reason = stop.reached(last) or stop_signal.received
+                    if checkpoint_every and last.iteration % checkpoint_every == 0 and reason is None:
+                        checkpoint = save_checkpoint(algo, experiment, ckpt_dir / f"iter_{last.iteration:06d}")
+                        keeper.add(Path(checkpoint), last.episode_return_mean)
+            except Exception as err:  # a persistently failing env, a dead learner, a full disk: end cleanly
+                reason, error = "error", _one_line(err)
+        try:
+            checkpoint = save_checkpoint(algo, experiment, ckpt_dir / "final")
+            writer.message(f"stopped ({reason}); checkpoint {checkpoint}")
+        except Exception as err:
+            error = error or f"final checkpoint not written: {_one_line(err)}"
     finally:
         writer.close()
         algo.stop()
@@ -164,15 +171,28 @@ def train(
         "skipped_updates": last.skipped_updates if last else 0,
         "non_finite_env_steps": last.non_finite_env_steps if last else 0,
         "env_runner_restarts": last.env_runner_restarts if last else 0,
+        "env_step_failures": last.env_step_failures if last else 0,
         # this run's steps over this run's time (a resumed run's lifetime count includes earlier runs)
         "env_steps_per_s": round(((last.env_steps if last else 0) - tracker.start_steps) / max(wall, 1e-9), 1),
         "best_checkpoint": str(keeper.best()) if keeper.best() is not None else None,
         "checkpoint": checkpoint,
+        "error": error,
         "config": experiment.resolved(),
     }
     write_json_atomic(output / "result.json", summary)
     plot_learning_curve(output / "progress.csv", output / "learning_curve.png", title=f"VTracePPO on {experiment.env}")
+    if error is not None:
+        raise TrainingFailed(f"training stopped: {error}; last checkpoint {checkpoint}; results {output}")
     return summary
+
+
+class TrainingFailed(RuntimeError):
+    """The run ended on an error (after its final checkpoint and result.json): one line, exit code 1."""
+
+
+def _one_line(err: BaseException) -> str:
+    text = str(err).strip().splitlines()
+    return f"{type(err).__name__}: {text[0] if text else ''}"[:500]
 
 
 def check_output(output: Path) -> None:

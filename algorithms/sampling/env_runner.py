@@ -94,6 +94,8 @@ class VectorEnvRunner(EnvRunnerInternals, SingleAgentEnvRunner):
     batched observation step done in place."""
 
     def __init__(self, *, config, **kwargs) -> None:
+        self.consecutive_env_failures = 0  # failed env steps since the last good one (make_env runs in init)
+        self.non_finite_before = 0  # repaired steps of guards replaced by make_env
         super().__init__(config=config, **kwargs)
         if self.worker_index and in_ray_actor():  # a remote runner (index ≥ 1), not the algorithm's local one
             gc.freeze()
@@ -102,23 +104,28 @@ class VectorEnvRunner(EnvRunnerInternals, SingleAgentEnvRunner):
     def make_env(self) -> None:
         super().make_env()
         vec = self.env.env if isinstance(self.env, DictInfoToList) else None
+        guard: FiniteEnvOutputs | None = None
         if type(vec) is SyncVectorEnv and vec.autoreset_mode == AutoresetMode.NEXT_STEP:
             # The vector env RLlib built (and passed to ``on_environment_created``) stays the same
             # object; its class becomes the subclass that only overrides ``_add_info``.
             vec.__class__ = ListInfoSyncVectorEnv
-            self.guard = FiniteEnvOutputs(vec)
-            self.env = ListInfos(self.guard)
+            guard = FiniteEnvOutputs(vec)
+            self.env = ListInfos(guard)
         elif isinstance(self.env, DictInfoToList):
-            self.guard = self.env.env = FiniteEnvOutputs(self.env.env)
-        self._non_finite_logged = 0
+            guard = self.env.env = FiniteEnvOutputs(self.env.env)
+        old = getattr(self, "guard", None)  # make_env again (a failed env recreated): keep the count
+        self.non_finite_before += old.num_non_finite_steps if old is not None else 0
+        self.guard = guard
+        self._non_finite_logged = getattr(self, "_non_finite_logged", 0)
         self._episode_callbacks: dict[str, bool] = {}
 
     @override(SingleAgentEnvRunner)
     def get_metrics(self) -> Any:
         guard = getattr(self, "guard", None)
         if guard is not None:
-            new = guard.num_non_finite_steps - self._non_finite_logged
-            self._non_finite_logged = guard.num_non_finite_steps
+            total = self.non_finite_before + guard.num_non_finite_steps
+            new = total - self._non_finite_logged
+            self._non_finite_logged = total
             self.metrics.log_value("num_env_steps_non_finite", new, reduce="lifetime_sum")
         return super().get_metrics()
 
@@ -204,11 +211,18 @@ class VectorEnvRunner(EnvRunnerInternals, SingleAgentEnvRunner):
             actions = to_env.pop(Columns.ACTIONS)
             actions_for_env = to_env.pop(Columns.ACTIONS_FOR_ENV, actions)
             results = self.try_env_step(actions_for_env)
-            if results == ENV_STEP_FAILURE:
+            if results == ENV_STEP_FAILURE:  # RLlib recreated the envs; this call's steps are discarded
+                self.consecutive_env_failures += 1
+                self.metrics.log_value("num_env_step_failures_consecutive", self.consecutive_env_failures, reduce="max")
+                if self.consecutive_env_failures >= self.config.max_consecutive_env_failures:
+                    # Persistent: return nothing; the driver sees the count and ends the run.
+                    self.reset_envs_and_episodes(explore)
+                    return []
                 ts = 0
                 self.reset_envs_and_episodes(explore)
                 episodes = self.ongoing_episodes
                 continue
+            self.consecutive_env_failures = 0
             raw_obs, rewards, terminateds, truncateds, infos = results
             x = np.asarray(raw_obs) if filt is None else obs_filter.normalize_batch(filt, np.asarray(raw_obs))
             observations = list(x)

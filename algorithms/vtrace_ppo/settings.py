@@ -161,6 +161,20 @@ SETTINGS: tuple[Setting, ...] = (
         "num_gpu_loader_threads", 1, "an int >= 1", "host-to-GPU loader threads per learner", "learners", added=False
     ),
     Setting(
+        "max_consecutive_env_failures",
+        20,
+        integer(1, 1_000_000),
+        "failed env steps in a row (each recreates the runner's envs) before the run stops with an error",
+    ),
+    Setting(
+        "restart_failed_sub_environments",
+        True,
+        "True or False",
+        "an env that raises in step()/reset() is recreated and its episodes restarted (RLlib: False)",
+        "fault_tolerance",
+        added=False,
+    ),
+    Setting(
         "delay_between_env_runner_restarts_s",
         2.0,
         "a number >= 0",

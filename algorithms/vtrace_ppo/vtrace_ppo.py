@@ -40,13 +40,14 @@ from ray.rllib.core import (
 )
 from ray.rllib.core.rl_module.rl_module import RLModuleSpec
 from ray.rllib.utils.annotations import override
-from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
+from ray.rllib.utils.metrics import ENV_RUNNER_RESULTS, WEIGHTS_SEQ_NO
 from ray.tune.registry import register_trainable
 
 from algorithms.rllib_compat import (
     custom_module_to_env_connector,
     env_runner_state_server,
     env_runner_weights_seq_no,
+    local_learner,
     set_learner_weights_seq_no,
 )
 from algorithms.sampling.batched_connectors import (
@@ -185,6 +186,14 @@ class VTracePPOConfig(IMPALAConfig):
         return {}
 
 
+class EnvFailingError(RuntimeError):
+    """An env fails persistently (``max_consecutive_env_failures`` failed steps in a row)."""
+
+
+class LearnerFailedError(RuntimeError):
+    """A learner stopped training: its thread died or its actor is gone."""
+
+
 class VTracePPO(IMPALA):
     """Asynchronous actor-learner PPO with V-trace off-policy correction; see the module docstring."""
 
@@ -243,12 +252,37 @@ class VTracePPO(IMPALA):
     @override(IMPALA)
     def training_step(self) -> None:
         super().training_step()
+        failures = self.metrics.peek((ENV_RUNNER_RESULTS, "num_env_step_failures_consecutive"), default=0)
+        if failures and failures >= self.config.max_consecutive_env_failures:
+            raise EnvFailingError(
+                f"env {self.config.env!r} failed {int(failures)} steps in a row in an env runner (each time "
+                "recreated); the env runner's log has the traceback"
+            )
+        self._check_learners()
         # RLlib's LearnerGroup drops a batch for the remote learners that already hold
         # ``max_requests_in_flight_per_learner`` requests (a lifetime count; 0 for the driver's own learner).
         dropped = self.learner_group.get_stats()["learner_group_ts_dropped_lifetime"]
         self.metrics.log_value(("learner_group", "num_env_steps_dropped"), dropped, window=1)
         if self._redis is not None:
             self._publish_weights()
+
+    def _check_learners(self) -> None:
+        """LearnerFailedError when a learner's thread has died (an exception in the loss: sampling would go
+        on and nothing train) or a remote learner no longer answers (the others would wait for it in
+        their gradient all-reduce)."""
+        learner = local_learner(self.learner_group)
+        if learner is not None:
+            if not learner.learner_thread_alive():
+                raise LearnerFailedError("the learner thread died (its traceback is in the driver's log)")
+            return
+        results = self.learner_group.foreach_learner(
+            lambda lrn: lrn.learner_thread_alive(), healthy_only=False, timeout_seconds=60
+        )
+        for i, r in enumerate(results):
+            if not r.ok:
+                raise LearnerFailedError(f"learner {i} does not answer ({type(r.get()).__name__})")
+            if not r.get():
+                raise LearnerFailedError(f"learner {i}'s thread died (its traceback is in that learner's log)")
 
     def _publish_weights(self) -> None:
         """Put the newest weights and connector states under the versioned Redis key (rate-limited)."""

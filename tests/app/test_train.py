@@ -122,3 +122,29 @@ def test_a_killed_env_runner_is_restarted_and_training_goes_on(tmp_path):
     # learning went on after the restarts (no learner state lost): the final return is above the return
     # at the first kill, and well above a random policy's ~22
     assert result["episode_return_mean"] > max(returns_at_kill[0], 60), (returns_at_kill, result)
+
+
+def test_an_error_mid_run_leaves_a_final_checkpoint_result_json_and_one_line(ray_local, tmp_path, monkeypatch, capsys):
+    from algorithms.vtrace_ppo import vtrace_ppo
+
+    real, calls = vtrace_ppo.VTracePPO.training_step, {"n": 0}
+
+    def failing(self):
+        calls["n"] += 1
+        if calls["n"] > 5:
+            raise vtrace_ppo.EnvFailingError("env 'CartPole-v1' failed 20 steps in a row")
+        return real(self)
+
+    monkeypatch.setattr(vtrace_ppo.VTracePPO, "training_step", failing)
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as exc:
+        sys.exit(
+            main(
+                ["train", "--env", "CartPole-v1", "--stop-timesteps", "10000000", "--output", str(out), "--set", *TINY]
+            )
+        )
+    err = capsys.readouterr().err.strip()
+    assert exc.value.code == 1 and len(err.splitlines()) == 1 and "EnvFailingError: env 'CartPole-v1'" in err, err
+    result = json.loads((out / "result.json").read_text())
+    assert result["stop_reason"] == "error" and result["error"].startswith("EnvFailingError")
+    assert (out / "checkpoints" / "final" / "drover_experiment.json").is_file()

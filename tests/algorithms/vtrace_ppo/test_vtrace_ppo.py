@@ -356,3 +356,51 @@ def test_a_non_finite_loss_skips_its_update_and_is_counted(ray_local, monkeypatc
         assert calls["n"] > 2 * modules["num_updates_skipped_non_finite"] - 2  # the others stepped
     finally:
         algo.stop()
+
+
+def test_a_dead_learner_thread_ends_the_run(ray_local, monkeypatch):
+    """An exception in the loss ends IMPALA's learner thread; sampling alone would go on. ``train()``
+    raises instead, naming it."""
+    import algorithms.vtrace_ppo.learner as learner_module
+    from algorithms.vtrace_ppo.vtrace_ppo import LearnerFailedError
+
+    calls = {"n": 0}
+    real = learner_module.clipped_surrogate_loss
+
+    def broken(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise RuntimeError("a bug in the loss")
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(learner_module, "clipped_surrogate_loss", broken)
+    algo = small_config().build_algo()
+    try:
+        with pytest.raises(LearnerFailedError, match="learner thread died"):
+            train_until(algo, lambda r: False, max_iters=30)
+    finally:
+        algo.stop()
+
+
+@pytest.mark.slow
+def test_a_persistently_failing_env_ends_the_run_and_a_flaky_one_does_not(ray_local):
+    from ray.tune.registry import register_env
+
+    from algorithms.vtrace_ppo.vtrace_ppo import EnvFailingError
+    from tests.algorithms.flaky_env import FlakyCartPole
+
+    register_env("FlakyCartPole", lambda cfg: FlakyCartPole(cfg))
+    flaky = small_config("FlakyCartPole", {"raise": 0.002, "seed": 0}).build_algo()
+    try:
+        result = train_until(flaky, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 20_000)
+        assert result["env_runners"]["num_env_step_failures"] > 0  # failed steps, envs recreated, sampling on
+        assert result["env_runners"]["num_env_steps_sampled_lifetime"] > 20_000
+        assert result["fault_tolerance"]["num_remote_worker_restarts"] == 0  # no runner restart needed
+    finally:
+        flaky.stop()
+    broken = small_config("FlakyCartPole", {"raise": 1.0}).build_algo()
+    try:
+        with pytest.raises(EnvFailingError, match="failed 20 steps in a row"):
+            train_until(broken, lambda r: False, max_iters=30)
+    finally:
+        broken.stop()
