@@ -99,9 +99,11 @@ def _add_experiment_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--sample-queue",
         default="ray",
-        metavar="ray|redis://:PASSWORD@HOST:PORT/DB",
-        help="where samples travel: Ray's object store (default) or a Redis list",
+        metavar="ray|redis[s]://HOST:PORT/DB",
+        help="where samples travel: Ray's object store (default) or a Redis list (password: $REDIS_PASSWORD, "
+        "--redis-password-file, or in the URL)",
     )
+    p.add_argument("--redis-password-file", metavar="FILE", help="file whose first line is the Redis password")
     p.add_argument("--seed", type=int)
     p.add_argument(
         "--set",
@@ -122,6 +124,7 @@ def _experiment(args: argparse.Namespace) -> Experiment:
         num_learners=args.num_learners,
         placement=args.placement,
         sample_queue=args.sample_queue,
+        redis_password_file=args.redis_password_file,
         overrides=parse_overrides(args.set),
     )
 

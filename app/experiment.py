@@ -10,6 +10,7 @@ value; ``key`` is a training setting (``lr``, ``clip_param``, ...) or is prefixe
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -17,7 +18,7 @@ import gymnasium as gym
 
 import envs
 from algorithms import VTracePPOConfig
-from algorithms.transport.redis_queue import redact
+from algorithms.transport.redis_queue import PASSWORD_ENV, split_password
 from app.placement import placement_settings
 from app.presets import get_preset
 
@@ -41,6 +42,7 @@ class Experiment:
     num_learners: int = 0
     placement: str = "any"
     sample_queue: str = "ray"
+    redis_password_file: str | None = None
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def resolved(self) -> dict[str, Any]:
@@ -63,9 +65,16 @@ class Experiment:
             "seed": self.seed,
             "num_learners": self.num_learners,
             "placement": self.placement,
-            "sample_queue": redact(self.sample_queue),
+            "sample_queue": split_password(self.sample_queue)[0],
+            "redis_password_file": self.redis_password_file,
             **preset,
         }
+
+    def worker_env_vars(self) -> dict[str, str]:
+        """Environment variables Ray's workers need: the Redis password of a Redis transport."""
+        if self.sample_queue != "ray" and os.environ.get(PASSWORD_ENV) and not self.redis_password_file:
+            return {PASSWORD_ENV: os.environ[PASSWORD_ENV]}
+        return {}
 
     def build_config(self) -> VTracePPOConfig:
         """A validated config; UsageError (one line) for anything wrong."""
@@ -80,8 +89,13 @@ class Experiment:
             config = config.env_runners(**spec["env_runners"], **placement["env_runners"])
         except TypeError as err:
             raise UsageError(f"--set env_runners.*: {_unexpected(err)}") from None
+        queue, inline = split_password(self.sample_queue) if self.sample_queue != "ray" else ("ray", None)
+        if inline:  # out of the config (checkpoints, Tune's param space): the processes get it from the env
+            os.environ[PASSWORD_ENV] = inline
         try:
-            config = config.training(**spec["training"], sample_queue=self.sample_queue)
+            config = config.training(
+                **spec["training"], sample_queue=queue, redis_password_file=self.redis_password_file
+            )
         except TypeError as err:
             raise UsageError(f"--set: unknown training setting {_unexpected(err)}") from None
         learners = {"num_learners": self.num_learners, **placement["learners"], **spec.get("learners", {})}

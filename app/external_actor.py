@@ -8,8 +8,9 @@ the learner trains on them alongside the Ray env runners' samples. Weights are r
 ``sample()`` when a newer version is published. Nothing it receives is unpickled
 (``algorithms.transport.trajectory_codec``).
 
-    drover train --env Spider-v0 --sample-queue redis://:$REDIS_PASSWORD@127.0.0.1:6379/0
-    python -m app.external_actor --sample-queue redis://:$REDIS_PASSWORD@127.0.0.1:6379/0
+    export REDIS_PASSWORD=...   # or --redis-password-file FILE; never on the command line (ps shows it)
+    drover train --env Spider-v0 --sample-queue redis://127.0.0.1:6379/0
+    python -m app.external_actor --sample-queue redis://127.0.0.1:6379/0
 
 With ``--policy FILE.onnx`` (``drover export --stochastic``) it acts with the exported file instead of the
 published weights, still pushing trajectories with their behaviour log-probabilities
@@ -76,6 +77,7 @@ def run(
     wait_s: float = 300.0,
     report_every_s: float = 5.0,
     policy: Path | None = None,
+    password_file: str | None = None,
 ) -> dict[str, Any]:
     """Sample until ``max_steps`` env steps (or a signal); returns a summary. With ``policy`` (a stochastic
     ``drover export``), act with that file instead of the published weights (``app.policy.exported_sampler``)."""
@@ -84,7 +86,7 @@ def run(
     from algorithms.transport.redis_queue import RedisSampleQueue
     from algorithms.transport.trajectory_codec import encode_episodes
 
-    queue = RedisSampleQueue(url, prefix=prefix)
+    queue = RedisSampleQueue(url, prefix=prefix, password_file=password_file)
     stop: dict[str, str | None] = {"signal": None}
 
     def handle(signum, frame):
@@ -154,7 +156,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = _Parser(
         prog="python -m app.external_actor", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--sample-queue", required=True, metavar="redis://:PASSWORD@HOST:PORT/DB")
+    parser.add_argument("--sample-queue", required=True, metavar="redis[s]://HOST:PORT/DB")
+    parser.add_argument("--redis-password-file", metavar="FILE", help="first line: the password (else $REDIS_PASSWORD)")
     parser.add_argument("--prefix", default="drover", help="Redis key prefix (the learner's redis_key_prefix)")
     parser.add_argument("--max-steps", type=_number("--max-steps", int, 1), help="stop after this many env steps")
     parser.add_argument("--num-envs", type=_number("--num-envs", int, 1), help="envs stepped in this process")
@@ -166,7 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     from algorithms.transport.redis_queue import check_redis_url
 
     try:
-        check_redis_url(args.sample_queue)
+        check_redis_url(args.sample_queue, args.redis_password_file)
     except ValueError as err:
         print(f"external_actor: error: --sample-queue: {err}", file=sys.stderr)
         return 2
@@ -186,7 +189,15 @@ def main(argv: list[str] | None = None) -> int:
                 file=sys.stderr,
             )
             return 2
-    summary = run(args.sample_queue, args.prefix, args.max_steps, args.num_envs, args.wait_s, policy=args.policy)
+    summary = run(
+        args.sample_queue,
+        args.prefix,
+        args.max_steps,
+        args.num_envs,
+        args.wait_s,
+        policy=args.policy,
+        password_file=args.redis_password_file,
+    )
     print(f"external actor: done, {summary['env_steps']:,} env steps pushed", flush=True)
     return 0
 

@@ -84,17 +84,19 @@ class _StopSignal:
             signal.signal(sig, handler)
 
 
-def init_ray(num_cpus: int | None = None) -> None:
-    """Join ``RAY_ADDRESS`` when set (as inside ``ray job submit``), else start an embedded local Ray."""
+def init_ray(num_cpus: int | None = None, env_vars: dict[str, str] | None = None) -> None:
+    """Join ``RAY_ADDRESS`` when set (as inside ``ray job submit``), else start an embedded local Ray;
+    ``env_vars`` go to every worker through the job's runtime environment."""
     import ray
 
     if ray.is_initialized():
         return
+    runtime_env = {"env_vars": env_vars} if env_vars else None
     if os.environ.get("RAY_ADDRESS"):
-        ray.init(address=os.environ["RAY_ADDRESS"])
+        ray.init(address=os.environ["RAY_ADDRESS"], runtime_env=runtime_env)
     else:
         cpus = num_cpus or max(os.cpu_count() or 1, 2) + 1
-        ray.init(num_cpus=cpus, include_dashboard=False)
+        ray.init(num_cpus=cpus, include_dashboard=False, runtime_env=runtime_env)
 
 
 def train(
@@ -122,7 +124,7 @@ def train(
     check_output(output)
     keeper = CheckpointKeeper(keep_checkpoints, protected=resume)
 
-    init_ray(num_cpus=experiment.num_env_runners + experiment.num_learners + 2)
+    init_ray(num_cpus=experiment.num_env_runners + experiment.num_learners + 2, env_vars=experiment.worker_env_vars())
     algo = config.build_algo()
     if resume is not None:
         algo.restore_from_path(str(resume.resolve()))

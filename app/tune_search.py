@@ -192,7 +192,7 @@ def run_search(
     space, mutations = _param_space(experiment, terms)
     pbt = scheduler == "pbt"
     per_trial = experiment.num_env_runners + max(experiment.num_learners, 1)
-    init_ray(num_cpus=per_trial * max_concurrent + 1)
+    init_ray(num_cpus=per_trial * max_concurrent + 1, env_vars=experiment.worker_env_vars())
     if resume:
         tuner = tune.Tuner.restore(
             str(output / EXPERIMENT_NAME),

@@ -8,7 +8,10 @@ Keys (``PREFIX`` defaults to ``drover``):
   ``PREFIX:dropped_steps``: back-pressure never blocks a sender.
 - ``PREFIX:weights`` — a hash ``{version, payload}`` replaced atomically by each publication.
 
-A password is required (``redis://:PASSWORD@HOST:PORT/DB``). Every call is retried with exponential
+A password is required: ``$REDIS_PASSWORD``, the first line of ``redis_password_file``, or the URL's own
+(``redis://:PASSWORD@HOST:PORT/DB``); ``rediss://`` connects with TLS. The URL that configs, checkpoints,
+Tune's param space and logs hold carries no password (``app.experiment`` moves an inline one into
+``$REDIS_PASSWORD``, which the Ray workers get through the runtime environment). Every call is retried with exponential
 back-off (0.1 s doubling to 5 s) while the connection is down, up to ``retry_s`` seconds. Payloads that
 are malformed, of another schema version, over ``max_payload_bytes``, too deep, too large once decoded, or
 that do not match ``episode_spec`` (shapes, dtypes, finite values) are rejected and counted by reason in
@@ -18,9 +21,11 @@ that do not match ``episode_spec`` (shapes, dtypes, finite values) are rejected 
 from __future__ import annotations
 
 import logging
+import os
 import time
 from collections import Counter
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 from urllib.parse import urlparse
 
@@ -56,28 +61,65 @@ return {items, redis.call('LLEN', KEYS[1]), tonumber(redis.call('GET', KEYS[3]) 
 """
 
 
+PASSWORD_ENV = "REDIS_PASSWORD"
+SCHEMES = ("redis", "rediss")  # rediss: TLS
+SHAPE = "redis[s]://HOST:PORT/DB (password in REDIS_PASSWORD or redis_password_file, or redis://:PASSWORD@...)"
+
+
 def redact(url: str) -> str:
     """``redis://:secret@host:6379/0`` → ``redis://:***@host:6379/0`` (for messages and logs)."""
     parsed = urlparse(url)
     if parsed.password is None:
         return url
-    netloc = f"{parsed.username or ''}:***@{parsed.hostname}" + (f":{parsed.port}" if parsed.port else "")
-    return parsed._replace(netloc=netloc).geturl()
+    host = parsed.netloc.rsplit("@", 1)[-1]  # host[:port] as written (a bad port must not raise here)
+    return parsed._replace(netloc=f"{parsed.username or ''}:***@{host}").geturl()
 
 
-def check_redis_url(url: str) -> None:
-    """ValueError (one line, password redacted) unless ``url`` is ``redis://[user]:PASSWORD@HOST:PORT/DB``."""
+def split_password(url: str) -> tuple[str, str | None]:
+    """``(url without its password, the password or None)``: what configs, checkpoints and logs keep is
+    the first."""
     parsed = urlparse(url)
-    shape = "redis://:PASSWORD@HOST:PORT/DB"
-    if parsed.scheme != "redis" or not parsed.hostname:
-        raise ValueError(f"sample_queue = {redact(url)!r}; allowed values: 'ray' or {shape}")
-    if not parsed.password:
-        raise ValueError(f"sample_queue = {redact(url)!r}: a password is required ({shape})")
-    try:
-        int(parsed.path.lstrip("/") or 0)
-        _ = parsed.port
-    except ValueError:
-        raise ValueError(f"sample_queue = {redact(url)!r}: bad port or db number ({shape})") from None
+    if parsed.password is None:
+        return url, None
+    user = f"{parsed.username}@" if parsed.username else ""
+    host = parsed.netloc.rsplit("@", 1)[-1]
+    return parsed._replace(netloc=f"{user}{host}").geturl(), parsed.password
+
+
+def resolve_password(url: str, password_file: str | None = None) -> str:
+    """The Redis password: the URL's own, else the first line of ``password_file``, else ``$REDIS_PASSWORD``;
+    ValueError (one line, nothing echoed) when there is none."""
+    _, inline = split_password(url)
+    if inline:
+        return inline
+    if password_file:
+        try:
+            text = Path(password_file).read_text().strip()
+        except OSError as err:
+            raise ValueError(f"redis_password_file {password_file!r}: {err.strerror}") from None
+        if not text:
+            raise ValueError(f"redis_password_file {password_file!r} is empty")
+        return text.splitlines()[0]
+    if os.environ.get(PASSWORD_ENV):
+        return os.environ[PASSWORD_ENV]
+    raise ValueError(
+        f"sample_queue = {redact(url)!r}: a password is required: set {PASSWORD_ENV} or "
+        "redis_password_file (--redis-password-file), or put it in the URL"
+    )
+
+
+def check_redis_url(url: str, password_file: str | None = None) -> None:
+    """ValueError (one line, password redacted) unless ``url`` is ``redis[s]://HOST:PORT/DB`` with a
+    password from the URL, ``password_file`` or ``$REDIS_PASSWORD``."""
+    parsed = urlparse(url)
+    if parsed.scheme not in SCHEMES or not parsed.hostname:
+        raise ValueError(f"sample_queue = {redact(url)!r}; allowed values: 'ray' or {SHAPE}")
+    port = parsed.netloc.rsplit("@", 1)[-1].rpartition(":")[2] if ":" in parsed.netloc.rsplit("@", 1)[-1] else ""
+    if port and not (port.isdigit() and 1 <= int(port) <= 65535):
+        raise ValueError(f"sample_queue = {redact(url)!r}: port {port}; allowed: 1-65535")
+    if not (parsed.path.lstrip("/") or "0").isdigit():
+        raise ValueError(f"sample_queue = {redact(url)!r}: bad db number; allowed: {SHAPE}")
+    resolve_password(url, password_file)
 
 
 class RedisSampleQueue:
@@ -87,6 +129,7 @@ class RedisSampleQueue:
         self,
         url: str,
         *,
+        password_file: str | None = None,
         prefix: str = "drover",
         max_len: int = 64,
         max_payload_bytes: int = DEFAULT_MAX_BYTES,
@@ -94,8 +137,10 @@ class RedisSampleQueue:
     ) -> None:
         import redis
 
-        check_redis_url(url)
-        self.url = redact(url)
+        check_redis_url(url, password_file)
+        password = resolve_password(url, password_file)
+        bare, _ = split_password(url)
+        self.url = bare
         self.max_len = max_len
         self.max_payload_bytes = max_payload_bytes
         self.retry_s = retry_s
@@ -109,7 +154,7 @@ class RedisSampleQueue:
         # The list's depth and the dropped-steps counter as the last pop saw them.
         self.depth_at_last_pop = 0
         self.dropped_steps_at_last_pop = 0
-        self._redis = redis.Redis.from_url(url, socket_timeout=10, socket_connect_timeout=5)
+        self._redis = redis.Redis.from_url(bare, password=password, socket_timeout=10, socket_connect_timeout=5)
         self._push = self._redis.register_script(_PUSH)
         self._pop = self._redis.register_script(_POP)
         self._errors = (redis.ConnectionError, redis.TimeoutError)
@@ -120,6 +165,7 @@ class RedisSampleQueue:
         """The queue of a ``VTracePPOConfig`` whose ``sample_queue`` is a Redis URL."""
         return cls(
             config.sample_queue,
+            password_file=config.redis_password_file,
             prefix=config.redis_key_prefix,
             max_len=config.redis_queue_max_len,
             max_payload_bytes=int(config.redis_max_payload_mb * 2**20),

@@ -83,7 +83,7 @@ def or_schedule(allowed: Allowed) -> Allowed:
 BOOL = Allowed("True, False", lambda v: isinstance(v, bool))
 POSITIVE = Allowed("None or a float > 0", lambda v: v is None or (_real(v) and v > 0))
 TEXT = Allowed("a non-empty string", lambda v: isinstance(v, str) and bool(v))
-QUEUE = Allowed("'ray' or redis://:PASSWORD@HOST:PORT/DB", lambda v: isinstance(v, str))
+QUEUE = Allowed("'ray' or redis[s]://HOST:PORT/DB", lambda v: isinstance(v, str))
 
 SETTINGS: tuple[Setting, ...] = (
     # --- V-trace (IMPALA eq. 1 and 4) ---------------------------------------------------------------
@@ -130,6 +130,12 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("normalize_observations", False, BOOL, "running mean/std observation filter (checkpointed)"),
     # --- Redis transport ------------------------------------------------------------------------------
     Setting("sample_queue", "ray", QUEUE, "how samples travel: Ray object refs, or a Redis list"),
+    Setting(
+        "redis_password_file",
+        None,
+        Allowed("None or a file path", lambda v: v is None or (isinstance(v, str) and bool(v))),
+        "file whose first line is the Redis password (else $REDIS_PASSWORD, else the URL's own)",
+    ),
     Setting("redis_queue_max_len", 64, integer(1), "Redis list bound in messages (one per `sample()` call)"),
     Setting("redis_max_payload_mb", 64.0, number(0.001, 512.0), "larger Redis messages are rejected (counted)"),
     Setting("redis_key_prefix", "drover", TEXT, "Redis key namespace of this experiment"),

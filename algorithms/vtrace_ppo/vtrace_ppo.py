@@ -120,7 +120,7 @@ class VTracePPOConfig(IMPALAConfig):
             if getattr(self, name) != default:
                 raise ValueError(f"{name} = {getattr(self, name)!r} is not used by VTracePPO; leave it at {default!r}")
         if self.sample_queue != "ray":
-            check_redis_url(self.sample_queue)
+            check_redis_url(self.sample_queue, self.redis_password_file)
             if not (isinstance(self.env_runner_cls, type) and issubclass(self.env_runner_cls, RedisEnvRunner)):
                 raise ValueError(
                     "sample_queue is a Redis URL: env_runner_cls must be a RedisEnvRunner (set it with "

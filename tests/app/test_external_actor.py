@@ -67,7 +67,9 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
                 "training": {"normalize_observations": True},
             },
         )
-        algo = experiment.build_config().build_algo()
+        # Ray is already up (ray_local): its workers cannot get $REDIS_PASSWORD any more, so the config
+        # keeps the URL's password here (drover train moves it into the workers' environment instead).
+        algo = experiment.build_config().training(sample_queue=server.url).build_algo()
         actor = None
         try:
             first = algo.train()  # publishes the first weights
@@ -118,7 +120,9 @@ def test_learner_trains_on_samples_of_an_exported_stochastic_policy(ray_local, t
 
     with RedisServer() as server:
         experiment = Experiment(env="CartPole-v1", seed=0, sample_queue=server.url, overrides=tiny)
-        algo = experiment.build_config().build_algo()
+        # Ray is already up (ray_local): its workers cannot get $REDIS_PASSWORD any more, so the config
+        # keeps the URL's password here (drover train moves it into the workers' environment instead).
+        algo = experiment.build_config().training(sample_queue=server.url).build_algo()
         actor = None
         try:
             first = algo.train()  # publishes the first weights (the actor waits for them: the run's spec)
@@ -157,7 +161,7 @@ def test_external_actor_rejects_a_url_without_password():
         capture_output=True,
         text=True,
         timeout=120,
-        env={**os.environ, "RAY_ADDRESS": ""},
+        env={k: v for k, v in {**os.environ, "RAY_ADDRESS": ""}.items() if k != "REDIS_PASSWORD"},
     )
     assert proc.returncode == 2 and "a password is required" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1

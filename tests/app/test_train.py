@@ -148,3 +148,27 @@ def test_an_error_mid_run_leaves_a_final_checkpoint_result_json_and_one_line(ray
     result = json.loads((out / "result.json").read_text())
     assert result["stop_reason"] == "error" and result["error"].startswith("EnvFailingError")
     assert (out / "checkpoints" / "final" / "drover_experiment.json").is_file()
+
+
+@pytest.mark.slow
+def test_the_redis_password_is_written_nowhere(tmp_path, monkeypatch):
+    """A run over Redis with the password in the URL: no file it writes (checkpoints with their pickles,
+    result.json, progress.csv, TensorBoard events) and no Tune param space holds the password."""
+    from app.experiment import Experiment
+    from app.tune_search import _param_space
+    from tests.redis_server import RedisServer
+
+    monkeypatch.delenv("REDIS_PASSWORD", raising=False)
+    with RedisServer() as server:
+        out = tmp_path / "run"
+        stdout = _run(
+            ["train", "--env", "CartPole-v1", "--sample-queue", server.url, "--stop-timesteps", "3000"]
+            + ["--output", str(out), "--checkpoint-every", "1", "--set", *TINY]
+        )
+        space, _ = _param_space(Experiment(env="CartPole-v1", sample_queue=server.url), [])
+    secret = server.password.encode()
+    files = [p for p in out.rglob("*") if p.is_file()]
+    assert any(p.name.endswith(".pkl") for p in files) and (out / "result.json").is_file()
+    assert [str(p) for p in files if secret in p.read_bytes()] == []
+    assert server.password not in stdout and server.password not in repr(space)
+    assert json.loads((out / "result.json").read_text())["config"]["sample_queue"].startswith("redis://127.0.0.1:")

@@ -8,7 +8,14 @@ import time
 import pytest
 import redis
 
-from algorithms.transport.redis_queue import RedisSampleQueue, check_redis_url, redact
+from algorithms.transport.redis_queue import (
+    PASSWORD_ENV,
+    RedisSampleQueue,
+    check_redis_url,
+    redact,
+    resolve_password,
+    split_password,
+)
 from algorithms.transport.trajectory_codec import TRAJECTORIES, pack
 from tests.redis_server import RedisServer
 
@@ -23,12 +30,36 @@ def _message(i: int) -> bytes:
     return pack(TRAJECTORIES, {"weights_version": i, "source": "test", "episodes": []})
 
 
-def test_urls_need_a_password_and_are_redacted():
-    with pytest.raises(ValueError, match="a password is required"):
+def test_urls_need_a_password_and_are_redacted(monkeypatch, tmp_path):
+    monkeypatch.delenv(PASSWORD_ENV, raising=False)
+    with pytest.raises(ValueError, match="a password is required: set REDIS_PASSWORD"):
         check_redis_url("redis://127.0.0.1:6379/0")
-    with pytest.raises(ValueError, match="allowed values: 'ray' or redis://"):
+    with pytest.raises(ValueError, match=r"allowed values: 'ray' or redis\[s\]://"):
         check_redis_url("rediss//x")
+    with pytest.raises(ValueError, match="port 70000; allowed: 1-65535"):
+        check_redis_url("redis://:pw@127.0.0.1:70000/0")
     assert redact("redis://:hunter2@127.0.0.1:6379/0") == "redis://:***@127.0.0.1:6379/0"
+    assert split_password("rediss://:hunter2@10.0.0.1:6380/1") == ("rediss://10.0.0.1:6380/1", "hunter2")
+    # the password from a file, or the environment; an inline one wins
+    secret = tmp_path / "pw"
+    secret.write_text("from-file\n")
+    assert resolve_password("redis://127.0.0.1:6379/0", str(secret)) == "from-file"
+    monkeypatch.setenv(PASSWORD_ENV, "from-env")
+    assert resolve_password("redis://127.0.0.1:6379/0") == "from-env"
+    assert resolve_password("redis://:inline@127.0.0.1:6379/0", str(secret)) == "inline"
+    with pytest.raises(ValueError, match="redis_password_file '/nonexistent'"):
+        resolve_password("redis://127.0.0.1:6379/0", "/nonexistent")
+
+
+def test_password_from_the_environment_or_a_file_connects(server, monkeypatch, tmp_path):
+    bare, password = split_password(server.url)
+    monkeypatch.setenv(PASSWORD_ENV, password)
+    assert RedisSampleQueue(bare).depth() == 0
+    monkeypatch.delenv(PASSWORD_ENV)
+    secret = tmp_path / "pw"
+    secret.write_text(password + "\n")
+    queue = RedisSampleQueue(bare, password_file=str(secret))
+    assert queue.depth() == 0 and password not in queue.url
 
 
 def test_wrong_password_fails_at_once(server):
