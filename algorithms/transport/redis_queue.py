@@ -158,6 +158,7 @@ class RedisSampleQueue:
         self._push = self._redis.register_script(_PUSH)
         self._pop = self._redis.register_script(_POP)
         self._errors = (redis.ConnectionError, redis.TimeoutError)
+        self.redis_errors = redis.RedisError  # any other failure of a call (e.g. the server out of memory)
         self._fatal = (redis.AuthenticationError, redis.ResponseError)  # a wrong password is not retried
 
     @classmethod
@@ -166,6 +167,7 @@ class RedisSampleQueue:
         return cls(
             config.sample_queue,
             password_file=config.redis_password_file,
+            retry_s=config.redis_retry_s,
             prefix=config.redis_key_prefix,
             max_len=config.redis_queue_max_len,
             max_payload_bytes=int(config.redis_max_payload_mb * 2**20),

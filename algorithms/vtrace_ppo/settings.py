@@ -136,6 +136,12 @@ SETTINGS: tuple[Setting, ...] = (
         Allowed("None or a file path", lambda v: v is None or (isinstance(v, str) and bool(v))),
         "file whose first line is the Redis password (else $REDIS_PASSWORD, else the URL's own)",
     ),
+    Setting(
+        "redis_retry_s",
+        5.0,
+        number(0.0, 3600.0),
+        "retries of a Redis call before an outage is declared (then runners send through Ray, training goes on)",
+    ),
     Setting("redis_queue_max_len", 64, integer(1), "Redis list bound in messages (one per `sample()` call)"),
     Setting("redis_max_payload_mb", 64.0, number(0.001, 512.0), "larger Redis messages are rejected (counted)"),
     Setting("redis_key_prefix", "drover", TEXT, "Redis key namespace of this experiment"),

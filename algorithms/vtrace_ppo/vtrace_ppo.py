@@ -23,6 +23,7 @@ replay options, a separate value optimiser) are rejected with an error rather th
 
 from __future__ import annotations
 
+import logging
 import time
 from typing import Any
 
@@ -66,6 +67,8 @@ from algorithms.transport.trajectory_codec import EpisodeSpec, encode_weights
 from algorithms.vtrace_ppo.learner import InProcessEpisodes, VTracePPOTorchLearner
 from algorithms.vtrace_ppo.rl_module import ActorCriticModule, validate_model_config
 from algorithms.vtrace_ppo.settings import ADDED_TRAINING, SETTINGS, UNUSED_INHERITED
+
+logger = logging.getLogger(__name__)
 
 
 class VTracePPOConfig(IMPALAConfig):
@@ -229,10 +232,16 @@ class VTracePPO(IMPALA):
         message_steps = self.config.num_envs_per_env_runner * self.config.get_rollout_fragment_length()
         max_messages = 2 * max(1, self.config.total_train_batch_size // message_steps)
         rejected_before = sum(self._redis.rejected.values())
-        messages = self._redis.pop_episodes(max_messages)
+        try:
+            messages = self._redis.pop_episodes(max_messages)
+            outage = 0
+        except (ConnectionError, self._redis.redis_errors) as err:  # the runners send through Ray meanwhile
+            messages, outage = [], 1
+            logger.warning("Redis pop failed (%s); training on what comes through Ray", err)
         # The driver's own learner takes the decoded episodes by reference; remote learners get refs.
         local = self.config.num_learners == 0 and self.config.num_aggregator_actors_per_learner == 0
-        refs = [InProcessEpisodes(episodes) if local else ray.put(episodes) for _, episodes in messages]
+        via_ray = [r for r in refs if r is not None]  # runners' fallback during an outage
+        refs = via_ray + [InProcessEpisodes(episodes) if local else ray.put(episodes) for _, episodes in messages]
         steps = sum(len(e) for _, episodes in messages for e in episodes)
         external = sum(
             len(e)
@@ -245,6 +254,7 @@ class VTracePPO(IMPALA):
         log(("sample_queue", "num_env_steps_received"), steps, reduce="lifetime_sum")
         log(("sample_queue", "num_env_steps_received_external"), external, reduce="lifetime_sum")
         log(("sample_queue", "num_messages_rejected"), rejected, reduce="lifetime_sum")
+        log(("sample_queue", "num_failed_pops"), outage, reduce="lifetime_sum")
         log(("sample_queue", "depth"), self._redis.depth_at_last_pop, window=1)
         log(("sample_queue", "num_env_steps_dropped"), self._redis.dropped_steps_at_last_pop, window=1)
         return refs, states, runner_metrics, indices
@@ -264,7 +274,10 @@ class VTracePPO(IMPALA):
         dropped = self.learner_group.get_stats()["learner_group_ts_dropped_lifetime"]
         self.metrics.log_value(("learner_group", "num_env_steps_dropped"), dropped, window=1)
         if self._redis is not None:
-            self._publish_weights()
+            try:
+                self._publish_weights()
+            except (ConnectionError, self._redis.redis_errors) as err:  # next time; runners use the state server
+                logger.warning("Redis weights publication failed (%s)", err)
 
     def _check_learners(self) -> None:
         """LearnerFailedError when a learner's thread has died (an exception in the loss: sampling would go

@@ -404,3 +404,34 @@ def test_a_persistently_failing_env_ends_the_run_and_a_flaky_one_does_not(ray_lo
             train_until(broken, lambda r: False, max_iters=30)
     finally:
         broken.stop()
+
+
+@pytest.mark.slow
+def test_a_redis_outage_neither_stops_nor_stalls_training(ray_local):
+    """redis-server stopped mid-run: the runners send their samples through Ray, the learner goes on
+    training; once it is back, samples flow through Redis again."""
+    from tests.redis_server import RedisServer
+
+    def steps(r, *path):
+        node = r
+        for key in path:
+            node = node.get(key, {}) if isinstance(node, dict) else {}
+        return node if isinstance(node, (int, float)) else 0
+
+    with RedisServer() as server:
+        config = small_config(sample_queue=server.url, redis_key_prefix="outage", redis_retry_s=1.0)
+        algo = config.build_algo()
+        try:
+            before = train_until(algo, lambda r: steps(r, "sample_queue", "num_env_steps_received") > 2000)
+            server.stop()
+            during = train_until(algo, lambda r: steps(r, "env_runners", "num_env_steps_sent_via_ray") > 3000)
+            assert _updates(during) > _updates(before)  # the learner trained meanwhile
+            server.start()
+            received = steps(during, "sample_queue", "num_env_steps_received")
+            after = train_until(algo, lambda r: steps(r, "sample_queue", "num_env_steps_received") > received + 2000)
+        finally:
+            algo.stop()
+    assert steps(during, "env_runners", "num_env_steps_sent_via_ray") > 3000
+    assert steps(during, "sample_queue", "num_failed_pops") > 0
+    assert steps(after, "sample_queue", "num_env_steps_received") > received + 2000  # Redis again
+    assert _updates(after) > _updates(during)
