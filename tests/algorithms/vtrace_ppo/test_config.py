@@ -72,6 +72,9 @@ NON_DEFAULT = {
     "redis_max_payload_mb": 1.5,
     "redis_key_prefix": "exp-1",
     "weights_publish_interval_s": 2.0,
+    "redis_password_file": "/run/secrets/redis",
+    "redis_retry_s": 1.0,
+    "max_consecutive_env_failures": 5,
 }
 
 
@@ -121,6 +124,9 @@ BAD = {
     "redis_max_payload_mb": 0.0,
     "redis_key_prefix": "",
     "weights_publish_interval_s": -1.0,
+    "redis_password_file": "",
+    "redis_retry_s": -1.0,
+    "max_consecutive_env_failures": 0,
 }
 
 
