@@ -10,7 +10,7 @@ from pathlib import Path
 from typing import NoReturn
 
 from app.evaluate import VIDEO_SUFFIXES
-from app.experiment import Experiment, UsageError, parse_overrides
+from app.experiment import Experiment, UsageError, load_config_file, parse_overrides
 from app.placement import PLACEMENTS
 from app.presets import PRESETS
 from app.train import TrainingFailed
@@ -79,8 +79,21 @@ def _number(name: str, kind: type, minimum: float, inclusive: bool = True, maxim
 
 def _add_experiment_args(p: argparse.ArgumentParser) -> None:
     """The flags that pick an experiment (shared by train and tune)."""
-    p.add_argument("--env", required=True, choices=list(PRESETS), help="environment name")
+    p.add_argument(
+        "--env",
+        required=True,
+        help=f"a gymnasium id (presets for {', '.join(PRESETS)}; others start from their space kind's defaults), "
+        "or module:Class / module:make_env",
+    )
+    p.add_argument(
+        "--env-module",
+        action="append",
+        default=[],
+        metavar="MODULE",
+        help="import MODULE first (it registers env ids), here and in every env runner; repeatable",
+    )
     p.add_argument("--preset", default="default", help="preset name (see app/presets.py)")
+    p.add_argument("--config", metavar="FILE.yaml", help="settings layer between the preset and --set (preset keys)")
     p.add_argument("--num-env-runners", type=_number("--num-env-runners", int, 1), default=1)
     p.add_argument("--num-envs-per-runner", type=_number("--num-envs-per-runner", int, 1))
     p.add_argument(
@@ -126,6 +139,9 @@ def _experiment(args: argparse.Namespace) -> Experiment:
         sample_queue=args.sample_queue,
         redis_password_file=args.redis_password_file,
         overrides=parse_overrides(args.set),
+        env_modules=tuple(args.env_module),
+        config_layer=load_config_file(args.config) if args.config else {},
+        config_file=args.config,
     )
 
 
@@ -163,6 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="periodic checkpoints kept: the newest N, plus the best-return one and final",
     )
     t.add_argument("--resume", type=Path, help="checkpoint directory to continue from")
+    t.add_argument("--print-config", action="store_true", help="print the resolved settings (JSON) and exit")
 
     s = sub.add_parser("tune", help="search hyper-parameters with Ray Tune", epilog=TUNE_EXAMPLES, formatter_class=raw)
     _add_experiment_args(s)
@@ -239,6 +256,10 @@ def main(argv: list[str] | None = None) -> int:
             from app.train import StopConditions, train
 
             experiment = _experiment(args)
+            if args.print_config:
+                experiment.build_config()  # validated as a run would be
+                print(json.dumps(experiment.resolved(), indent=2, default=str))
+                return 0
             stop = StopConditions(args.stop_timesteps, args.stop_return, args.stop_time_s)
             if stop.timesteps is None and stop.episode_return is None and stop.time_s is None:
                 stop.timesteps = experiment.resolved()["stop_timesteps"]

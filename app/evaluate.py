@@ -172,9 +172,10 @@ def evaluate(
 ) -> dict[str, Any]:
     """Roll out ``episodes`` episodes of a checkpoint (or of an exported ``policy`` file); the first one is
     recorded to ``video`` when given."""
-    import gymnasium as gym
 
     import envs  # noqa: F401  (registers Spider-v0 / Driving-v0)
+    from envs.user_envs import ensure_registered
+    from envs.user_envs import make as make_env
 
     if (checkpoint is None) == (policy is None):
         raise UsageError("give one of --checkpoint DIR or --policy FILE.onnx")
@@ -186,7 +187,9 @@ def evaluate(
         assert policy is not None
         actor = _ExportedActor(policy, deterministic, seed)
     env_name = actor.experiment["env"]
-    env = gym.make(env_name, render_mode="rgb_array" if video else None, **actor.experiment["env_config"])
+    ensure_registered(env_name, actor.experiment.get("env_modules", []))
+    render = {"render_mode": "rgb_array"} if video else {}  # user envs need not take render_mode
+    env = make_env(env_name, **render, **actor.experiment["env_config"])
     fps = int(env.metadata.get("render_fps", 30))
     dt = float(getattr(env.unwrapped, "dt", 1.0 / fps))  # seconds per env step
     frame_every = max(1, round(1.0 / (dt * fps)))

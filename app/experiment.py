@@ -9,9 +9,11 @@ value; ``key`` is a training setting (``lr``, ``clip_param``, ...) or is prefixe
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import gymnasium as gym
@@ -20,7 +22,9 @@ import envs
 from algorithms import VTracePPOConfig
 from algorithms.transport.redis_queue import PASSWORD_ENV, split_password
 from app.placement import placement_settings
-from app.presets import get_preset
+from app.presets import PRESETS, apply_layer, get_preset
+from envs.user_envs import make as make_user_env
+from envs.user_envs import register_user_env
 
 SECTIONS = ("env", "model", "env_runners", "learners")
 EXPERIMENT_FILE = "drover_experiment.json"  # written into every checkpoint directory
@@ -44,13 +48,23 @@ class Experiment:
     sample_queue: str = "ray"
     redis_password_file: str | None = None
     overrides: dict[str, dict[str, Any]] = field(default_factory=dict)
+    env_modules: tuple[str, ...] = ()  # imported first (they register env ids), here and in every runner
+    config_layer: dict[str, Any] = field(default_factory=dict)  # a --config FILE.yaml, between preset and --set
+    config_file: str | None = None
 
     def resolved(self) -> dict[str, Any]:
-        """The preset with the overrides applied (what ``result.json`` records as ``config``)."""
+        """Settings in layers: the env's preset (or its space kind's defaults) → ``--config`` → ``--set``
+        (what ``result.json`` records as ``config``)."""
         try:
-            preset = get_preset(self.env, self.preset)
+            spaces = None
+            if self.env not in PRESETS:
+                env_config = {**self.config_layer.get("env_config", {}), **self.overrides.get("env", {})}
+                spaces = env_spaces(self.env, tuple(self.env_modules), json.dumps(env_config, sort_keys=True))
+            preset = get_preset(self.env, self.preset, spaces)
+            if self.config_layer:
+                apply_layer(preset, self.config_layer, f"--config {self.config_file}")
         except ValueError as err:
-            raise UsageError(str(err)) from None
+            raise UsageError(str(err).strip().splitlines()[0]) from None
         preset["env_config"].update(self.overrides.get("env", {}))
         preset["model"].update(self.overrides.get("model", {}))
         preset["env_runners"].update(self.overrides.get("env_runners", {}))
@@ -67,6 +81,7 @@ class Experiment:
             "placement": self.placement,
             "sample_queue": split_password(self.sample_queue)[0],
             "redis_password_file": self.redis_password_file,
+            "env_modules": list(self.env_modules),
             **preset,
         }
 
@@ -83,7 +98,7 @@ class Experiment:
             placement = placement_settings(self.placement, self.num_learners)
         except ValueError as err:
             raise UsageError(str(err)) from None
-        check_env_config(self.env, spec["env_config"])
+        check_env_config(self.env, spec["env_config"], tuple(self.env_modules))
         config = VTracePPOConfig().environment(self.env, env_config=spec["env_config"])
         try:
             config = config.env_runners(**spec["env_runners"], **placement["env_runners"])
@@ -117,15 +132,45 @@ def _unexpected(err: TypeError) -> str:
     return text.split("argument", 1)[-1].strip() if "unexpected keyword" in text else text
 
 
-def check_env_config(env: str, env_config: dict[str, Any]) -> None:
+def check_env_config(env: str, env_config: dict[str, Any], env_modules: tuple[str, ...] = ()) -> None:
     """Build the env once with ``env_config`` so that bad keys fail before Ray starts."""
     try:
         if env in envs.ENTRY_POINTS:
             envs.make_env(env, env_config).close()
         else:
-            gym.make(env, **env_config).close()
+            register_user_env(env, env_modules)
+            make_user_env(env, **env_config).close()
     except (ValueError, TypeError) as err:
-        raise UsageError(str(err).splitlines()[0]) from None
+        raise UsageError(str(err).strip().splitlines()[0]) from None
+
+
+@functools.lru_cache(maxsize=16)
+def env_spaces(env: str, env_modules: tuple[str, ...], env_config_json: str) -> tuple[gym.Space, gym.Space]:
+    """The observation and action spaces of ``env`` (registered first: see ``envs.user_envs``)."""
+    register_user_env(env, env_modules)
+    try:
+        instance = make_user_env(env, **json.loads(env_config_json))
+    except TypeError as err:
+        raise ValueError(f"--env {env!r}: {str(err).splitlines()[0]}") from None
+    try:
+        return instance.observation_space, instance.action_space
+    finally:
+        instance.close()
+
+
+def load_config_file(path: str) -> dict[str, Any]:
+    """A ``--config FILE.yaml`` layer; UsageError (one line) when it cannot be read or is not a mapping."""
+    import yaml  # type: ignore[import-untyped]
+
+    try:
+        layer = yaml.safe_load(Path(path).read_text())
+    except OSError as err:
+        raise UsageError(f"--config {path!r}: {err.strerror}") from None
+    except yaml.YAMLError as err:
+        raise UsageError(f"--config {path!r}: not YAML ({str(err).splitlines()[0]})") from None
+    if not isinstance(layer, dict):
+        raise UsageError(f"--config {path!r}: expected a mapping of the preset keys, got {type(layer).__name__}")
+    return layer
 
 
 def parse_overrides(items: list[str]) -> dict[str, dict[str, Any]]:

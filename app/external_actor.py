@@ -78,6 +78,7 @@ def run(
     report_every_s: float = 5.0,
     policy: Path | None = None,
     password_file: str | None = None,
+    env_modules: tuple[str, ...] | list[str] = (),
 ) -> dict[str, Any]:
     """Sample until ``max_steps`` env steps (or a signal); returns a summary. With ``policy`` (a stochastic
     ``drover export``), act with that file instead of the published weights (``app.policy.exported_sampler``)."""
@@ -85,6 +86,7 @@ def run(
     from algorithms.sampling.env_runner import VectorEnvRunner
     from algorithms.transport.redis_queue import RedisSampleQueue
     from algorithms.transport.trajectory_codec import encode_episodes
+    from envs.user_envs import ensure_registered
 
     queue = RedisSampleQueue(url, prefix=prefix, password_file=password_file)
     stop: dict[str, str | None] = {"signal": None}
@@ -104,6 +106,11 @@ def run(
         return {"env_steps": 0, "stopped": stop["signal"]}
 
     spec = message["experiment"]
+    env_modules = tuple(env_modules)
+    module = spec["env"].partition(":")[0] if ":" in spec["env"] else None
+    if module is not None and module not in env_modules:  # never import what a message names
+        raise ValueError(f"the learner trains {spec['env']!r}: pass --env-module {module} to build it here")
+    ensure_registered(spec["env"], env_modules)
     runner: Any
     if policy is None:
         runner = VectorEnvRunner(config=config_from_runner_spec(spec, num_envs))
@@ -164,6 +171,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--wait-s", type=_number("--wait-s", float, 0.0), default=300.0, help="how long to wait for the first weights"
     )
+    parser.add_argument(
+        "--env-module", action="append", default=[], metavar="MODULE", help="import MODULE (it defines the env)"
+    )
     parser.add_argument("--policy", type=Path, help="act with this stochastic export (drover export --stochastic)")
     args = parser.parse_args(argv)
     from algorithms.transport.redis_queue import check_redis_url
@@ -197,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
         args.wait_s,
         policy=args.policy,
         password_file=args.redis_password_file,
+        env_modules=args.env_module,
     )
     print(f"external actor: done, {summary['env_steps']:,} env steps pushed", flush=True)
     return 0

@@ -1,8 +1,13 @@
-"""Experiment presets: tuned VTracePPO settings per environment.
+"""Experiment presets: VTracePPO settings per environment, and defaults by space kind for the rest.
 
 A preset holds ``env_config`` (passed to the env), ``env_runners`` and ``training`` keyword arguments
 (``VTracePPOConfig.env_runners`` / ``.training``), ``model`` (the RLModule's ``model_config``) and
 ``stop_timesteps`` (the default budget). Pick one with ``--preset NAME``; ``default`` is used otherwise.
+
+An env without presets (any gymnasium id or ``module:Class`` a user brings) starts from the defaults of
+its space kind (:data:`KIND_DEFAULTS`): ``discrete`` (a Discrete action space) or ``continuous`` (a Box
+action space, or a Dict/Tuple of Box and Discrete). Settings then resolve in layers: kind default or
+named preset → ``--config FILE.yaml`` (the same keys as a preset) → ``--set``.
 """
 
 from __future__ import annotations
@@ -84,10 +89,62 @@ PRESETS["Driving-v0"]["discrete-controls"] = copy.deepcopy(PRESETS["Driving-v0"]
 PRESETS["Driving-v0"]["discrete-controls"]["env_config"]["discrete_controls"] = True
 
 
-def get_preset(env: str, name: str = "default") -> Preset:
-    """A deep copy of preset ``name`` for ``env``; ValueError naming the allowed values otherwise."""
+SECTIONS = ("env_config", "env_runners", "training", "model", "learners")
+
+# Defaults for envs without a preset, by the kind of their spaces.
+KIND_DEFAULTS: dict[str, Preset] = {
+    "discrete": {**copy.deepcopy(PRESETS["CartPole-v1"]["default"]), "stop_timesteps": 1_000_000},
+    "continuous": _control_preset({}, lr=3e-4, gamma=0.99, stop_timesteps=1_000_000, num_envs=8),
+}
+
+
+def space_kind(observation_space: Any, action_space: Any) -> str:
+    """``discrete`` or ``continuous``; ValueError (one line) for spaces VTracePPO's module cannot take."""
+    import gymnasium as gym
+
+    def leaves(space: Any) -> list[Any]:
+        if isinstance(space, gym.spaces.Dict):
+            return [x for s in space.spaces.values() for x in leaves(s)]
+        if isinstance(space, gym.spaces.Tuple):
+            return [x for s in space.spaces for x in leaves(s)]
+        return [space]
+
+    for leaf in leaves(observation_space):
+        if isinstance(leaf, gym.spaces.Box) and leaf.dtype == "uint8" and len(leaf.shape) in (2, 3):
+            raise ValueError(f"observation space {leaf}: images need a CNN encoder, which Drover does not have yet")
+        if not isinstance(leaf, (gym.spaces.Box, gym.spaces.Discrete, gym.spaces.MultiBinary)):
+            raise ValueError(f"observation space {leaf}; allowed: Box, Discrete, MultiBinary, or Dict/Tuple of those")
+    actions = leaves(action_space)
+    for leaf in actions:
+        if not (isinstance(leaf, gym.spaces.Discrete) or (isinstance(leaf, gym.spaces.Box) and len(leaf.shape) == 1)):
+            raise ValueError(f"action space {leaf}; allowed: Discrete, 1-D Box, or Dict/Tuple of those")
+    return "discrete" if all(isinstance(a, gym.spaces.Discrete) for a in actions) else "continuous"
+
+
+def get_preset(env: str, name: str = "default", spaces: tuple[Any, Any] | None = None) -> Preset:
+    """A deep copy of preset ``name`` for ``env``; for an env without presets, the defaults of its space
+    kind (``spaces`` = its observation and action spaces). ValueError naming the allowed values otherwise."""
     if env not in PRESETS:
-        raise ValueError(f"--env {env!r}; allowed values: {', '.join(PRESETS)}")
+        if name != "default":
+            raise ValueError(f"--preset {name!r} for {env}: it has no presets; allowed values: default")
+        if spaces is None:
+            raise ValueError(f"--env {env!r}: no preset, and its spaces are unknown")
+        return copy.deepcopy(KIND_DEFAULTS[space_kind(*spaces)])
     if name not in PRESETS[env]:
         raise ValueError(f"--preset {name!r} for {env}; allowed values: {', '.join(PRESETS[env])}")
     return copy.deepcopy(PRESETS[env][name])
+
+
+def apply_layer(preset: Preset, layer: dict[str, Any], where: str) -> None:
+    """Update ``preset`` in place with ``layer`` (a ``--config`` file: the same keys as a preset)."""
+    unknown = sorted(set(layer) - set(SECTIONS) - {"stop_timesteps"})
+    if unknown:
+        allowed = ", ".join((*SECTIONS, "stop_timesteps"))
+        raise ValueError(f"{where}: unknown key {unknown[0]!r}; allowed keys: {allowed}")
+    for section in SECTIONS:
+        if section in layer:
+            if not isinstance(layer[section], dict):
+                raise ValueError(f"{where}: {section} must be a mapping, got {type(layer[section]).__name__}")
+            preset.setdefault(section, {}).update(layer[section])
+    if "stop_timesteps" in layer:
+        preset["stop_timesteps"] = layer["stop_timesteps"]

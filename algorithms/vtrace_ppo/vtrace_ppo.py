@@ -135,7 +135,7 @@ class VTracePPOConfig(IMPALAConfig):
 
     @override(AlgorithmConfig)
     def build_env_to_module_connector(self, env=None, spaces=None, device=None):
-        """RLlib's pipeline, preceded by ``FlattenObservations`` (Dict/Tuple observations) and, with
+        """RLlib's pipeline, preceded by ``FlattenObservations`` (any observation but a 1-D Box) and, with
         ``normalize_observations``, a ``MeanStdFilter`` (its statistics are part of the checkpoint);
         RLlib's per-item default pieces become ``BatchedObservations`` (``algorithms.sampling``)."""
         pipeline = super().build_env_to_module_connector(env=env, spaces=spaces, device=device)
@@ -146,8 +146,8 @@ class VTracePPOConfig(IMPALAConfig):
         if self.normalize_observations:
             pipeline.prepend(BatchMeanStdFilter())
         obs_space = pipeline.input_observation_space
-        if isinstance(obs_space, (gym.spaces.Dict, gym.spaces.Tuple)):
-            pipeline.prepend(FlattenObservations())
+        if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1):
+            pipeline.prepend(FlattenObservations())  # Dict/Tuple, N-D Box, Discrete: one flat vector
         return pipeline
 
     @override(AlgorithmConfig)

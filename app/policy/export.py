@@ -66,9 +66,11 @@ def load_checkpoint(path: Path) -> CheckpointPolicy:
     from ray.rllib.core.rl_module.torch.torch_rl_module import TorchRLModule
 
     import envs  # noqa: F401  (registers Spider-v0 / Driving-v0)
+    from envs.user_envs import ensure_registered
 
     path = path.resolve()  # RLlib reads relative paths as URIs
     experiment = check_checkpoint(path)
+    ensure_registered(experiment["env"], experiment.get("env_modules", []))
     runner_dir = path / COMPONENT_ENV_RUNNER
     env_to_module = EnvToModulePipeline.from_checkpoint(runner_dir / COMPONENT_ENV_TO_MODULE_CONNECTOR)
     module_to_env = ModuleToEnvPipeline.from_checkpoint(runner_dir / COMPONENT_MODULE_TO_ENV_CONNECTOR)
@@ -102,7 +104,10 @@ def action_handling(module_to_env: Any) -> tuple[bool, bool]:
 
 def env_spaces(experiment: dict[str, Any]) -> tuple[gym.Space, gym.Space]:
     """The raw observation and action spaces of the experiment's env."""
-    env = gym.make(experiment["env"], **experiment.get("env_config", {}))
+    from envs.user_envs import ensure_registered, make
+
+    ensure_registered(experiment["env"], experiment.get("env_modules", []))
+    env = make(experiment["env"], **experiment.get("env_config", {}))
     try:
         return env.observation_space, env.action_space
     finally:

@@ -24,10 +24,10 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 from app.policy.onnx_policy import OnnxPolicy
+from envs.user_envs import make
 
 
 class ExportedPolicySampler:
@@ -42,7 +42,7 @@ class ExportedPolicySampler:
             )
         spec = self.policy.spec
         self.version = int(spec.get("weights_seq_no") or 0)
-        self.envs = [gym.make(spec["env"], **spec["env_config"]) for _ in range(num_envs)]
+        self.envs = [make(spec["env"], **spec["env_config"]) for _ in range(num_envs)]
         self.T = rollout_fragment_length
         self.rng = np.random.default_rng(seed)
         self.raw = [env.reset(seed=None if seed is None else seed + i)[0] for i, env in enumerate(self.envs)]

@@ -22,7 +22,12 @@ ROOT = Path(__file__).resolve().parents[2]
 @pytest.mark.parametrize(
     "argv,message",
     [
-        (["train", "--env", "Spyder-v0"], "argument --env: invalid choice: 'Spyder-v0'"),
+        (["train", "--env", "Spyder-v0"], "--env 'Spyder-v0': not a registered gymnasium id (closest: Spider-v0"),
+        (["train", "--env", "nopkg.envs:Robot"], "--env 'nopkg.envs:Robot': cannot import 'nopkg.envs'"),
+        (["train", "--env", "CartPole-v1", "--env-module", "nopkg"], "--env-module 'nopkg': cannot import it"),
+        (["train", "--env", "Hopper-v5", "--preset", "fast"], "--preset 'fast' for Hopper-v5: it has no presets"),
+        (["train", "--env", "CartPole-v1", "--config", "/nonexistent.yaml"], "--config '/nonexistent.yaml'"),
+        (["train", "--env", "MountainCar-v0", "--set", "env.gravity=1"], "--env 'MountainCar-v0'"),
         (
             ["train", "--env", "CartPole-v1", "--preset", "fast"],
             "--preset 'fast' for CartPole-v1; allowed values: default",
@@ -186,3 +191,23 @@ def test_sigterm_saves_a_final_checkpoint_and_exits_cleanly(tmp_path):
     result = json.loads((out / "result.json").read_text())
     assert result["stop_reason"] == "SIGTERM"
     assert Path(result["checkpoint"]).name == "final" and Path(result["checkpoint"]).is_dir()
+
+
+def test_settings_resolve_in_layers_and_print(tmp_path, capsys, monkeypatch):
+    """Hopper-v5 has no preset: its space kind's defaults → --config FILE.yaml → --set; --print-config
+    prints them and starts nothing."""
+    import app.train
+
+    monkeypatch.setattr(app.train, "init_ray", lambda *a, **k: (_ for _ in ()).throw(AssertionError("Ray started")))
+    layer = tmp_path / "hopper.yaml"
+    layer.write_text("training:\n  lr: 0.0001\n  gamma: 0.98\nenv_runners:\n  num_envs_per_env_runner: 4\n")
+    argv = ["train", "--env", "Hopper-v5", "--config", str(layer), "--set", "gamma=0.97", "--print-config"]
+    assert main(argv) == 0
+    config = json.loads(capsys.readouterr().out)
+    assert config["training"]["lr"] == 0.0001  # the file over the default (3e-4)
+    assert config["training"]["gamma"] == 0.97  # --set over the file
+    assert config["env_runners"]["num_envs_per_env_runner"] == 4
+    assert config["training"]["normalize_observations"] is True  # the continuous-control default
+    layer.write_text("trainin:\n  lr: 1\n")
+    assert main(["train", "--env", "Hopper-v5", "--config", str(layer), "--print-config"]) == 2
+    assert "unknown key 'trainin'" in capsys.readouterr().err
