@@ -3,8 +3,9 @@
 Writes into ``--output``: ``progress.csv`` (one row per iteration), ``result.json`` (atomically),
 ``checkpoints/`` (every ``--checkpoint-every`` iterations, the newest ``--keep-checkpoints`` of them and
 the best-return one kept, and ``final`` at the end), ``tensorboard/`` event files and
-``learning_curve.png``. SIGINT/SIGTERM (``ray job stop``) finish the current iteration, save a final
-checkpoint and exit cleanly.
+``learning_curve.png``. SIGINT/SIGTERM (``ray job stop``) finish the current iteration (≥ 1 s), save a
+final checkpoint and exit cleanly; ``app/job_runtime_env.json`` gives ``ray job stop`` 30 s before its
+SIGKILL (``RAY_JOB_STOP_WAIT_TIME_S``, 3 s by default). A second signal stops at once, with one line.
 """
 
 from __future__ import annotations
@@ -75,8 +76,9 @@ class _StopSignal:
         return self
 
     def _handle(self, signum, frame) -> None:
-        if self.received is not None:  # a second signal: stop now
-            raise KeyboardInterrupt
+        if self.received is not None:  # a second signal: stop now, one line and no traceback
+            name = signal.Signals(signum).name
+            raise SystemExit(f"drover: second signal ({name}): stopped without a final checkpoint")
         self.received = signal.Signals(signum).name
 
     def __exit__(self, *exc) -> None:
@@ -84,19 +86,20 @@ class _StopSignal:
             signal.signal(sig, handler)
 
 
-def init_ray(num_cpus: int | None = None, env_vars: dict[str, str] | None = None) -> None:
+def init_ray(num_cpus: int | None = None, env_vars: dict[str, str] | None = None) -> bool:
     """Join ``RAY_ADDRESS`` when set (as inside ``ray job submit``), else start an embedded local Ray;
-    ``env_vars`` go to every worker through the job's runtime environment."""
+    ``env_vars`` go to every worker through the job's runtime environment. False if Ray was already up."""
     import ray
 
     if ray.is_initialized():
-        return
+        return False
     runtime_env = {"env_vars": env_vars} if env_vars else None
     if os.environ.get("RAY_ADDRESS"):
         ray.init(address=os.environ["RAY_ADDRESS"], runtime_env=runtime_env)
     else:
         cpus = num_cpus or max(os.cpu_count() or 1, 2) + 1
         ray.init(num_cpus=cpus, include_dashboard=False, runtime_env=runtime_env)
+    return True
 
 
 def train(
@@ -124,7 +127,9 @@ def train(
     check_output(output)
     keeper = CheckpointKeeper(keep_checkpoints, protected=resume)
 
-    init_ray(num_cpus=experiment.num_env_runners + experiment.num_learners + 2, env_vars=experiment.worker_env_vars())
+    started_ray = init_ray(
+        num_cpus=experiment.num_env_runners + experiment.num_learners + 2, env_vars=experiment.worker_env_vars()
+    )
     algo = config.build_algo()
     if resume is not None:
         algo.restore_from_path(str(resume.resolve()))
@@ -138,8 +143,8 @@ def train(
     start = time.perf_counter()
     last: IterationMetrics | None = None
     error: str | None = None
-    try:
-        with _StopSignal() as stop_signal:
+    with _StopSignal() as stop_signal:  # also around the final save and the shutdown: a 2nd signal ends them
+        try:
             try:
                 while reason is None:
                     result = algo.train()
@@ -152,14 +157,18 @@ def train(
                         keeper.add(Path(checkpoint), last.episode_return_mean)
             except Exception as err:  # a persistently failing env, a dead learner, a full disk: end cleanly
                 reason, error = "error", _one_line(err)
-        try:
-            checkpoint = save_checkpoint(algo, experiment, ckpt_dir / "final")
-            writer.message(f"stopped ({reason}); checkpoint {checkpoint}")
-        except Exception as err:
-            error = error or f"final checkpoint not written: {_one_line(err)}"
-    finally:
-        writer.close()
-        algo.stop()
+            try:
+                checkpoint = save_checkpoint(algo, experiment, ckpt_dir / "final")
+                writer.message(f"stopped ({reason}); checkpoint {checkpoint}")
+            except Exception as err:
+                error = error or f"final checkpoint not written: {_one_line(err)}"
+        finally:
+            writer.close()
+            algo.stop()
+            if started_ray:  # here rather than in Ray's atexit hook, where a signal would print a traceback
+                import ray
+
+                ray.shutdown()
 
     wall = time.perf_counter() - start
     summary = {

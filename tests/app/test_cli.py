@@ -182,6 +182,7 @@ def test_sigterm_saves_a_final_checkpoint_and_exits_cleanly(tmp_path):
             lines.append(line)
             if line.startswith("iter 3 |"):
                 break
+        signalled = time.time()
         proc.send_signal(signal.SIGTERM)
         rest, _ = proc.communicate(timeout=120)
     finally:
@@ -191,6 +192,10 @@ def test_sigterm_saves_a_final_checkpoint_and_exits_cleanly(tmp_path):
     result = json.loads((out / "result.json").read_text())
     assert result["stop_reason"] == "SIGTERM"
     assert Path(result["checkpoint"]).name == "final" and Path(result["checkpoint"]).is_dir()
+    # written well within `ray job stop`'s grace before SIGKILL (3 s by default; the job runtime env sets 30)
+    saved = (Path(result["checkpoint"]) / "drover_experiment.json").stat().st_mtime
+    print(f"final checkpoint {saved - signalled:.2f} s after SIGTERM")
+    assert saved - signalled < 3.0, saved - signalled
 
 
 def test_settings_resolve_in_layers_and_print(tmp_path, capsys, monkeypatch):
@@ -211,3 +216,21 @@ def test_settings_resolve_in_layers_and_print(tmp_path, capsys, monkeypatch):
     layer.write_text("trainin:\n  lr: 1\n")
     assert main(["train", "--env", "Hopper-v5", "--config", str(layer), "--print-config"]) == 2
     assert "unknown key 'trainin'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_a_second_signal_stops_at_once_with_one_line(tmp_path):
+    proc = _drover(["train", "--env", "CartPole-v1", "--stop-time-s", "600", "--output", str(tmp_path / "run")])
+    try:
+        deadline = time.time() + 180
+        while time.time() < deadline and not proc.stdout.readline().startswith("iter 2 |"):
+            pass
+        proc.send_signal(signal.SIGINT)
+        time.sleep(0.3)  # two signals at once can arrive as one
+        proc.send_signal(signal.SIGINT)
+        rest, _ = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 1 and "Traceback" not in rest, rest[-3000:]
+    assert "second signal (SIGINT): stopped without a final checkpoint" in rest
