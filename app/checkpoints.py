@@ -58,3 +58,69 @@ class CheckpointKeeper:
             self.saved.remove((p, r))
             deleted.append(p)
         return deleted
+
+
+# --- which checkpoints this user wrote --------------------------------------------------------------
+#
+# An RLlib checkpoint holds pickles: loading one runs whatever code they name. Every checkpoint Drover
+# writes gets its content digest recorded in a per-user file; loading a checkpoint whose digest is not
+# there (written by someone else, elsewhere, or changed since) warns once. It is a warning, not a lock:
+# the README says what is safe to load.
+
+TRUST_FILE = "trusted_checkpoints.json"
+_warned: set[str] = set()
+
+
+def _state_dir() -> Path:
+    base = os.environ.get("DROVER_STATE_DIR") or os.environ.get("XDG_STATE_HOME")
+    return Path(base) / "drover" if base else Path.home() / ".local" / "state" / "drover"
+
+
+def checkpoint_digest(path: Path) -> str:
+    """sha256 over every file of the checkpoint directory (relative path and content), in path order."""
+    import hashlib
+
+    h = hashlib.sha256()
+    for f in sorted(p for p in Path(path).rglob("*") if p.is_file()):
+        h.update(str(f.relative_to(path)).encode() + b"\0")
+        with f.open("rb") as stream:
+            for block in iter(lambda: stream.read(1 << 20), b""):
+                h.update(block)
+    return h.hexdigest()
+
+
+def _trusted() -> dict[str, str]:
+    try:
+        return dict(json.loads((_state_dir() / TRUST_FILE).read_text()))
+    except (OSError, ValueError, TypeError):
+        return {}
+
+
+def record_written(path: Path) -> None:
+    """Note that this user wrote the checkpoint at ``path`` (its digest → its path)."""
+    state = _state_dir()
+    try:
+        state.mkdir(parents=True, exist_ok=True)
+        trusted = _trusted()
+        trusted[checkpoint_digest(path)] = str(Path(path).resolve())
+        write_json_atomic(state / TRUST_FILE, dict(list(trusted.items())[-10_000:]))
+    except OSError:
+        pass  # no state dir (read-only home): the checkpoint will warn when loaded
+
+
+def warn_if_untrusted(path: Path, stream: Any = None) -> bool:
+    """One line on stderr (once per checkpoint and process) unless this user wrote ``path`` as it is now;
+    returns whether it was written by this user."""
+    import sys
+
+    if checkpoint_digest(path) in _trusted():
+        return True
+    key = str(Path(path).resolve())
+    if key not in _warned:
+        _warned.add(key)
+        print(
+            f"drover: warning: {path} was not written by drover for this user, or was changed since; loading it "
+            "runs the code its pickles name: load only checkpoints you trust",
+            file=stream or sys.stderr,
+        )
+    return False

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from app.checkpoints import CheckpointKeeper, write_json_atomic
+from app.checkpoints import CheckpointKeeper, record_written, warn_if_untrusted, write_json_atomic
 from app.dashboard_metrics import DashboardMetrics
 from app.experiment import EXPERIMENT_FILE, Experiment, UsageError
 from app.metrics import IterationMetrics, MetricsTracker, finite_or_none
@@ -124,6 +124,7 @@ def train(
     config = experiment.build_config()  # validated before any cluster resource starts
     if resume is not None:
         check_resume(resume, experiment)
+        warn_if_untrusted(resume)
     check_output(output)
     keeper = CheckpointKeeper(keep_checkpoints, protected=resume)
 
@@ -262,4 +263,5 @@ def save_checkpoint(algo, experiment: Experiment, path: Path) -> str:
     evaluate`` needs to rebuild the env and connectors without unpickling a config)."""
     checkpoint = Path(algo.save_to_path(str(path.resolve())))
     (checkpoint / EXPERIMENT_FILE).write_text(json.dumps(experiment.resolved(), indent=2, default=str))
+    record_written(checkpoint)
     return str(checkpoint)

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from app.checkpoints import record_written
 from app.experiment import EXPERIMENT_FILE, Experiment, UsageError
 from app.metrics import finite_or_none
 
@@ -252,6 +253,7 @@ def run_search(
             values = {(t.section, t.key): params[t.label] for t in terms}
             resolved = with_values(experiment, values).resolved()
             (Path(checkpoint) / EXPERIMENT_FILE).write_text(json.dumps(resolved, indent=2, default=str))
+            record_written(Path(checkpoint))
         summary.update(
             {
                 "best_trial": best_row["trial"],

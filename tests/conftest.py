@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import os
+import tempfile
 
 import pytest
 
 os.environ.setdefault("RAY_DEDUP_LOGS", "0")
+# The checkpoints the tests write are recorded here (and in their subprocesses), not in the user's home.
+os.environ.setdefault("DROVER_STATE_DIR", tempfile.mkdtemp(prefix="drover-test-state-"))
 
 
 @pytest.fixture(scope="session")

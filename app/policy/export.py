@@ -21,6 +21,7 @@ from typing import Any, cast
 import gymnasium as gym
 import numpy as np
 
+from app.checkpoints import warn_if_untrusted
 from app.experiment import EXPERIMENT_FILE, UsageError
 from app.policy.graph import ObsFilter, PolicyGraph, input_dtype, leaf_paths, leaf_size, space_to_json
 
@@ -46,7 +47,14 @@ def check_checkpoint(path: Path) -> dict[str, Any]:
         raise UsageError(f"--checkpoint {str(path)!r}: not an RLlib checkpoint directory (no rllib_checkpoint.json)")
     if not (path / EXPERIMENT_FILE).exists():
         raise UsageError(f"--checkpoint {str(path)!r}: no {EXPERIMENT_FILE} (was it written by drover train?)")
-    return json.loads((path / EXPERIMENT_FILE).read_text())
+    try:
+        experiment = json.loads((path / EXPERIMENT_FILE).read_text())
+    except (OSError, ValueError) as err:
+        raise UsageError(f"--checkpoint {str(path)!r}: unreadable {EXPERIMENT_FILE} ({err})") from None
+    if not isinstance(experiment, dict) or not isinstance(experiment.get("env"), str):
+        raise UsageError(f"--checkpoint {str(path)!r}: {EXPERIMENT_FILE} names no env")
+    warn_if_untrusted(path)
+    return experiment
 
 
 def load_checkpoint(path: Path) -> CheckpointPolicy:

@@ -53,3 +53,21 @@ def test_result_file_is_replaced_whole_or_not_at_all(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="No space"):
         write_json_atomic(path, {"a": 2})
     assert json.loads(path.read_text()) == {"a": 1} and [p.name for p in tmp_path.iterdir()] == ["result.json"]
+
+
+def test_checkpoints_this_user_wrote_load_silently_others_warn_once(tmp_path, monkeypatch, capsys):
+    from app import checkpoints
+
+    monkeypatch.setenv("DROVER_STATE_DIR", str(tmp_path / "state"))
+    monkeypatch.setattr(checkpoints, "_warned", set())
+    mine = _ckpt(tmp_path, 1)
+    checkpoints.record_written(mine)
+    assert checkpoints.warn_if_untrusted(mine) and capsys.readouterr().err == ""
+    (mine / "state").write_text("changed")  # e.g. a pickle swapped in
+    assert not checkpoints.warn_if_untrusted(mine)
+    assert not checkpoints.warn_if_untrusted(mine)  # once per checkpoint
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "was not written by drover for this user, or was changed since" in err
+    theirs = _ckpt(tmp_path, 2)
+    (theirs / "state").write_text("someone else's")
+    assert not checkpoints.warn_if_untrusted(theirs) and "iter_000002" in capsys.readouterr().err
