@@ -301,10 +301,11 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.checkpoint is not None:
                 check_checkpoint(args.checkpoint)
-            report = evaluate(args.checkpoint, args.episodes, args.deterministic, args.video, args.seed, args.policy)
             output = args.output or (args.checkpoint or args.policy).parent / "evaluation.json"
             output.parent.mkdir(parents=True, exist_ok=True)
-            output.write_text(json.dumps(report, indent=2, default=str))
+            report = evaluate(
+                args.checkpoint, args.episodes, args.deterministic, args.video, args.seed, args.policy, output
+            )
             print(format_report(report))
             print(f"report: {output}")
         elif args.command == "export":

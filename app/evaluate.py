@@ -169,11 +169,14 @@ def evaluate(
     video: Path | None = None,
     seed: int = 0,
     policy: Path | None = None,
+    output: Path | None = None,
 ) -> dict[str, Any]:
     """Roll out ``episodes`` episodes of a checkpoint (or of an exported ``policy`` file); the first one is
-    recorded to ``video`` when given."""
-
+    recorded to ``video`` when given. With ``output``, the report so far is rewritten (atomically) after
+    every episode, ``"complete": false`` until the last: a long evaluation that is stopped keeps what it
+    measured."""
     import envs  # noqa: F401  (registers Spider-v0 / Driving-v0)
+    from app.checkpoints import write_json_atomic
     from envs.user_envs import ensure_registered
     from envs.user_envs import make as make_env
 
@@ -208,13 +211,26 @@ def evaluate(
             if video and index == 0 and (stats.length - 1) % frame_every == 0:
                 frames.append(cast(np.ndarray, env.render()))  # an RGB array: render_mode="rgb_array"
         results.append(stats.summary(bool(terminated)))
+        if output is not None and index + 1 < episodes:
+            partial = _report(env_name, results, checkpoint, policy, deterministic)
+            write_json_atomic(output, {**partial, "complete": False})
     env.close()
-    report = aggregate(env_name, results)
-    source = {"checkpoint": str(checkpoint)} if checkpoint is not None else {"policy": str(policy)}
-    report.update({**source, "deterministic": deterministic})
+    report = _report(env_name, results, checkpoint, policy, deterministic)
     if video:
         write_video(video, frames, fps=min(fps, round(1.0 / (dt * frame_every))))
         report["video"] = str(video)
+    report["complete"] = True
+    if output is not None:
+        write_json_atomic(output, report)
+    return report
+
+
+def _report(
+    env_name: str, results: list, checkpoint: Path | None, policy: Path | None, deterministic: bool
+) -> dict[str, Any]:
+    report = aggregate(env_name, results)
+    source = {"checkpoint": str(checkpoint)} if checkpoint is not None else {"policy": str(policy)}
+    report.update({**source, "deterministic": deterministic})
     return report
 
 

@@ -75,3 +75,25 @@ def test_evaluate_a_checkpoint_with_video(ray_local, tmp_path, env, env_config, 
     # The CLI: same checkpoint, report written as JSON.
     assert main(["evaluate", "--checkpoint", checkpoint, "--episodes", "1", "--output", str(tmp_path / "e.json")]) == 0
     assert json.loads((tmp_path / "e.json").read_text())["episodes"] == 1
+
+
+def test_the_report_is_written_after_every_episode(ray_local, tmp_path, monkeypatch):
+    """An evaluation stopped after its second episode leaves a report of two episodes, marked incomplete."""
+    from app import evaluate as evaluate_module
+
+    _checkpoint(tmp_path, "CartPole-v1", {})
+    written = []
+    real = evaluate_module.EpisodeStats.summary
+
+    def summary(self, terminated):
+        if len(written) == 2:
+            raise KeyboardInterrupt  # stopped during the third episode
+        written.append(1)
+        return real(self, terminated)
+
+    monkeypatch.setattr(evaluate_module.EpisodeStats, "summary", summary)
+    out = tmp_path / "eval.json"
+    with pytest.raises(KeyboardInterrupt):
+        evaluate(tmp_path / "checkpoints" / "final", episodes=5, output=out)
+    partial = json.loads(out.read_text())
+    assert partial["episodes"] == 2 and partial["complete"] is False
