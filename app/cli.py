@@ -16,6 +16,8 @@ from app.presets import PRESETS
 from app.train import TrainingFailed
 from app.tune_search import DISTRIBUTIONS, SCHEDULERS
 
+MAX_RUNNERS = 1024  # env runners of one experiment
+MAX_ENVS = 4096  # envs per runner
 EXPORT_FORMATS = ("onnx", "torchscript")  # app.policy.export.FORMATS, without importing torch here
 
 TRAIN_EXAMPLES = """examples:
@@ -94,11 +96,11 @@ def _add_experiment_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--preset", default="default", help="preset name (see app/presets.py)")
     p.add_argument("--config", metavar="FILE.yaml", help="settings layer between the preset and --set (preset keys)")
-    p.add_argument("--num-env-runners", type=_number("--num-env-runners", int, 1), default=1)
-    p.add_argument("--num-envs-per-runner", type=_number("--num-envs-per-runner", int, 1))
+    p.add_argument("--num-env-runners", type=_number("--num-env-runners", int, 1, maximum=MAX_RUNNERS), default=1)
+    p.add_argument("--num-envs-per-runner", type=_number("--num-envs-per-runner", int, 1, maximum=MAX_ENVS))
     p.add_argument(
         "--num-learners",
-        type=_number("--num-learners", int, 0),
+        type=_number("--num-learners", int, 0, maximum=256),
         default=0,
         help="0: one learner in the driver process; N: N remote learners (DDP)",
     )
@@ -160,7 +162,11 @@ def build_parser() -> argparse.ArgumentParser:
     t = sub.add_parser("train", help="train an agent", epilog=TRAIN_EXAMPLES, formatter_class=raw)
     _add_experiment_args(t)
     t.add_argument("--stop-timesteps", type=_number("--stop-timesteps", int, 1), help="env steps budget")
-    t.add_argument("--stop-return", type=float, help="stop once the mean episode return reaches this")
+    t.add_argument(
+        "--stop-return",
+        type=_number("--stop-return", float, -math.inf),
+        help="stop once the mean episode return reaches this",
+    )
     t.add_argument(
         "--stop-time-s", type=_number("--stop-time-s", float, 0.0, inclusive=False), help="wall-clock budget in seconds"
     )

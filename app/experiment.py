@@ -104,6 +104,8 @@ class Experiment:
             config = config.env_runners(**spec["env_runners"], **placement["env_runners"])
         except TypeError as err:
             raise UsageError(f"--set env_runners.*: {_unexpected(err)}") from None
+        except ValueError as err:  # RLlib's own checks, e.g. rollout_fragment_length
+            raise UsageError(f"--set env_runners.*: {str(err).strip().splitlines()[0]}") from None
         queue, inline = split_password(self.sample_queue) if self.sample_queue != "ray" else ("ray", None)
         if inline:  # out of the config (checkpoints, Tune's param space): the processes get it from the env
             os.environ[PASSWORD_ENV] = inline
@@ -114,6 +116,7 @@ class Experiment:
         except TypeError as err:
             raise UsageError(f"--set: unknown training setting {_unexpected(err)}") from None
         learners = {"num_learners": self.num_learners, **placement["learners"], **spec.get("learners", {})}
+        check_gpus(learners)
         try:
             config = config.rl_module(model_config=spec["model"]).learners(**learners)
         except TypeError as err:
@@ -125,6 +128,21 @@ class Experiment:
         except ValueError as err:
             raise UsageError(str(err).strip().splitlines()[0]) from None
         return config
+
+
+def check_gpus(learners: dict[str, Any]) -> None:
+    """UsageError when learners ask for GPUs on an embedded local Ray whose machine has none (a cluster,
+    ``RAY_ADDRESS``, may have GPU nodes: Ray places the learners there)."""
+    gpus = learners.get("num_gpus_per_learner") or 0
+    if not isinstance(gpus, (int, float)) or gpus <= 0 or os.environ.get("RAY_ADDRESS"):
+        return
+    import torch
+
+    if not torch.cuda.is_available():
+        raise UsageError(
+            f"learners.num_gpus_per_learner = {gpus}: this machine has no GPU and no RAY_ADDRESS cluster is set; "
+            "allowed: 0 here"
+        )
 
 
 def _unexpected(err: TypeError) -> str:

@@ -133,6 +133,7 @@ class DrivingEnv(AbstractEnv):
         check_range(ENV_NAME, "lidar_beams", cfg["lidar_beams"], 4, 1024)
         check_range(ENV_NAME, "camera_size", cfg["camera_size"], 8, 512)
         check_range(ENV_NAME, "camera_stack", cfg["camera_stack"], 1, 16)
+        check_range(ENV_NAME, "duration_s", cfg["duration_s"], 1.0, 3600.0)
         self.cfg = cfg
         self.dt = 1.0 / cfg["policy_frequency"]
         hz = cfg["policy_frequency"]

@@ -83,6 +83,17 @@ class SpiderEnv(gym.Env):
             )
         check_range(ENV_NAME, "frame_skip", cfg["frame_skip"], 1, 100)
         check_range(ENV_NAME, "reset_noise_scale", cfg["reset_noise_scale"], 0.0, 1.0)
+        z_range = cfg["healthy_z_range"]
+        if not (
+            isinstance(z_range, (list, tuple))
+            and len(z_range) == 2
+            and all(isinstance(z, (int, float)) and not isinstance(z, bool) for z in z_range)
+            and 0.0 <= z_range[0] < z_range[1] <= 10.0
+        ):
+            raise ValueError(
+                f"{ENV_NAME}: env_config 'healthy_z_range' = {z_range!r}; "
+                "allowed values: [low, high] with 0 <= low < high <= 10"
+            )
         self.cfg = cfg
         self.render_mode = render_mode
 

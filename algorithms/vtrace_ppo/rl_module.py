@@ -46,6 +46,9 @@ DEFAULT_MODEL_CONFIG: dict[str, Any] = {
 }
 
 
+MAX_LAYERS, MAX_WIDTH = 16, 16_384
+
+
 def validate_model_config(model_config: dict[str, Any]) -> dict[str, Any]:
     """Defaults filled in; a ValueError naming the key for anything unknown or malformed."""
     unknown = sorted(set(model_config) - set(DEFAULT_MODEL_CONFIG))
@@ -56,8 +59,14 @@ def validate_model_config(model_config: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"model_config: activation {cfg['activation']!r}; allowed values: {', '.join(ACTIVATIONS)}")
     for key in ("actor_hiddens", "critic_hiddens"):
         sizes = cfg[key]
-        if not isinstance(sizes, (list, tuple)) or not sizes or not all(isinstance(s, int) and s > 0 for s in sizes):
-            raise ValueError(f"model_config: {key} must be a non-empty list of positive ints, got {sizes!r}")
+        if (
+            not isinstance(sizes, (list, tuple))
+            or not 0 < len(sizes) <= MAX_LAYERS
+            or not all(type(s) is int and 0 < s <= MAX_WIDTH for s in sizes)
+        ):
+            raise ValueError(
+                f"model_config: {key} = {sizes!r}; allowed values: a list of 1-{MAX_LAYERS} ints in [1, {MAX_WIDTH}]"
+            )
     return cfg
 
 

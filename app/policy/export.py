@@ -80,10 +80,14 @@ def load_checkpoint(path: Path) -> CheckpointPolicy:
     experiment = check_checkpoint(path)
     ensure_registered(experiment["env"], experiment.get("env_modules", []))
     runner_dir = path / COMPONENT_ENV_RUNNER
-    env_to_module = EnvToModulePipeline.from_checkpoint(runner_dir / COMPONENT_ENV_TO_MODULE_CONNECTOR)
-    module_to_env = ModuleToEnvPipeline.from_checkpoint(runner_dir / COMPONENT_MODULE_TO_ENV_CONNECTOR)
     module_dir = path / COMPONENT_LEARNER_GROUP / COMPONENT_LEARNER / COMPONENT_RL_MODULE / DEFAULT_MODULE_ID
-    module = cast(TorchRLModule, RLModule.from_checkpoint(module_dir))
+    try:
+        env_to_module = EnvToModulePipeline.from_checkpoint(runner_dir / COMPONENT_ENV_TO_MODULE_CONNECTOR)
+        module_to_env = ModuleToEnvPipeline.from_checkpoint(runner_dir / COMPONENT_MODULE_TO_ENV_CONNECTOR)
+        module = cast(TorchRLModule, RLModule.from_checkpoint(module_dir))
+    except Exception as err:  # missing or corrupt component files: RLlib raises many kinds
+        first = (str(err).strip().splitlines() or [""])[0][:200]
+        raise UsageError(f"--checkpoint {str(path)!r}: cannot be loaded ({type(err).__name__}: {first})") from None
     module.eval()
     return CheckpointPolicy(module, env_to_module, module_to_env, experiment, path)
 

@@ -52,6 +52,32 @@ ROOT = Path(__file__).resolve().parents[2]
         (["train", "--env", "CartPole-v1", "--stop-timesteps", "10", "--output", "/dev/null"], "is a file"),
         (["train", "--env", "CartPole-v1", "--stop-timesteps", "10", "--output", "/proc/drover"], "not writable"),
         (["train", "--env", "CartPole-v1", "--keep-checkpoints", "0"], "--keep-checkpoints '0'"),
+        (["train", "--env", "CartPole-v1", "--stop-return", "nan"], "--stop-return 'nan'"),
+        (["train", "--env", "CartPole-v1", "--stop-timesteps", "nan"], "--stop-timesteps 'nan'"),
+        (["train", "--env", "CartPole-v1", "--stop-time-s", "inf"], "--stop-time-s 'inf'"),
+        (["train", "--env", "CartPole-v1", "--num-env-runners", "100000"], "--num-env-runners '100000'"),
+        (["train", "--env", "CartPole-v1", "--num-envs-per-runner", "100000"], "--num-envs-per-runner '100000'"),
+        (["train", "--env", "CartPole-v1", "--num-learners", "1000"], "--num-learners '1000'"),
+        (["train", "--env", "CartPole-v1", "--set", "model.actor_hiddens=[100000000]"], "actor_hiddens = [100000000]"),
+        (["train", "--env", "CartPole-v1", "--set", "model.critic_hiddens=[]"], "critic_hiddens = []"),
+        (["train", "--env", "CartPole-v1", "--set", "learners.num_gpus_per_learner=1"], "has no GPU"),
+        (
+            ["train", "--env", "CartPole-v1", "--set", "env_runners.rollout_fragment_length=0"],
+            "rollout_fragment_length",
+        ),
+        (["train", "--env", "CartPole-v1", "--set", "grad_clip=0"], "grad_clip = 0; allowed values"),
+        (["train", "--env", "CartPole-v1", "--set", "num_epochs=0"], "num_epochs = 0; allowed values"),
+        (["train", "--env", "CartPole-v1", "--set", "clip_param=-1"], "clip_param = -1; allowed values"),
+        (["train", "--env", "CartPole-v1", "--sample-queue", "redis://:pw@127.0.0.1:99999/0"], "port 99999"),
+        (["train", "--env", "CartPole-v1", "--sample-queue", "ftp://x"], "allowed values: 'ray' or redis[s]://"),
+        (["train", "--env", "CartPole-v1", "--sample-queue", "redis://127.0.0.1:6379/0"], "a password is required"),
+        (["train", "--env", "Driving-v0", "--set", "env.duration_s=-1"], "'duration_s' = -1 is out of range"),
+        (["train", "--env", "Driving-v0", "--set", "env.lanes_count=0"], "'lanes_count' = 0 is out of range"),
+        (["train", "--env", "Spider-v0", "--set", "env.healthy_z_range=[1.0,0.1]"], "'healthy_z_range' = [1.0, 0.1]"),
+        (["train", "--env", "Spider-v0", "--set", "env.frame_skip=0"], "'frame_skip' = 0 is out of range"),
+        (["serve", "--checkpoint", "/nonexistent.onnx", "--port", "70000"], "--port '70000'"),
+        (["serve", "--checkpoint", "/nonexistent.onnx", "--max-batch-size", "0"], "--max-batch-size '0'"),
+        (["export", "--checkpoint", "/tmp", "--format", "pt", "--out", "x"], "argument --format: invalid choice"),
         (["evaluate", "--checkpoint", "/nonexistent"], "--checkpoint '/nonexistent': not an RLlib checkpoint"),
         (["evaluate", "--checkpoint", "/tmp", "--video", "a.avi"], "--video 'a.avi': allowed suffixes: .mp4, .gif"),
         (["evaluate", "--checkpoint", "/tmp", "--episodes", "0"], "--episodes '0'"),
@@ -59,6 +85,9 @@ ROOT = Path(__file__).resolve().parents[2]
 )
 def test_bad_input_is_one_line_and_exit_2_before_ray(argv, message, capsys, monkeypatch):
     import app.train
+
+    monkeypatch.delenv("REDIS_PASSWORD", raising=False)
+    monkeypatch.delenv("RAY_ADDRESS", raising=False)
 
     def no_ray(*args, **kwargs):
         raise AssertionError("Ray was started for bad input")
@@ -234,3 +263,19 @@ def test_a_second_signal_stops_at_once_with_one_line(tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 1 and "Traceback" not in rest, rest[-3000:]
     assert "second signal (SIGINT): stopped without a final checkpoint" in rest
+
+
+@pytest.mark.parametrize("command", ["evaluate", "export"])
+def test_a_corrupt_checkpoint_is_one_line(tmp_path, capsys, command):
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    (ckpt / "rllib_checkpoint.json").write_text("{}")
+    (ckpt / "drover_experiment.json").write_text("{not json")
+    extra = ["--out", str(tmp_path / "p.onnx")] if command == "export" else []
+    assert main([command, "--checkpoint", str(ckpt), *extra]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "unreadable drover_experiment.json" in err and len(err.splitlines()) == 1, err
+    (ckpt / "drover_experiment.json").write_text(json.dumps({"env": "CartPole-v1", "env_config": {}}))
+    assert main([command, "--checkpoint", str(ckpt), *extra]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "cannot be loaded" in err[-1] and len([e for e in err if e.startswith("drover: error")]) == 1, err
