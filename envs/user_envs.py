@@ -49,18 +49,15 @@ def _registered(spec: str) -> bool:
     return gym_id(spec) in gym.registry
 
 
-def _import_packages_for(spec: str) -> tuple[str, ...]:
-    """Import :data:`ENV_PACKAGES` until ``spec`` is registered; returns the ones that were needed."""
-    needed = []
+def _import_packages_for(spec: str) -> None:
+    """Import :data:`ENV_PACKAGES` until ``spec`` is registered."""
     for package in ENV_PACKAGES:
         if _registered(spec):
-            break
+            return
         try:
             importlib.import_module(package)
-            needed.append(package)
         except ImportError:
             continue
-    return tuple(needed) if _registered(spec) else ()
 
 
 class _CreatorEntryPoint:
@@ -101,7 +98,12 @@ def ensure_registered(spec: str, env_modules: tuple[str, ...] | list[str] = ()) 
     if ":" in spec and not _registered(spec):
         _register_entry_point(spec)
     if not _registered(spec):
-        modules += _import_packages_for(spec)
+        _import_packages_for(spec)
+    if _registered(spec):  # an id an env package registers: a worker process must import that package too
+        entry = gym.registry[gym_id(spec)].entry_point
+        package = entry.split(":")[0].split(".")[0] if isinstance(entry, str) else None
+        if package in ENV_PACKAGES and package not in modules:
+            modules += (package,)
     if not _registered(spec):
         close = difflib.get_close_matches(spec, list(gym.registry), n=3, cutoff=0.5)
         hint = f"closest: {', '.join(close)}" if close else "none is close"
