@@ -170,6 +170,34 @@ def serve_latency_table() -> str:
     return "\n".join(lines)
 
 
+def drills_table() -> str:
+    data = _results("drills.json")
+    lines = [
+        "| drill | what happened | env steps | return (final / best) | exit | wall s |",
+        "|---|---|---:|---:|---:|---:|",
+    ]
+    k = data.get("kills")
+    if k:
+        lines.append(
+            f"| runner kill -9 | {k['kills']} kills every {k['every_s']:.0f} s, {k['restarts_counted']} restarts "
+            f"counted | {k['final_env_steps']:,} | {k['final_episode_return_mean']:.0f} / "
+            f"{k['best_episode_return_mean']:.0f} | {k['exit_code']} | {k['wall_s']:.0f} |"
+        )
+    r = data.get("redis")
+    if r:
+        during = r["env_steps_at_end_of_outage"] - r["env_steps_before"]
+        lines.append(
+            f"| redis-server stopped | {r['outage_s']:.0f} s outage: {during:,} env steps through Ray meanwhile; "
+            f"Redis carried traffic again {r['redis_busy_again_after_s']} s after restart | {r['final_env_steps']:,} "
+            f"| {r['final_episode_return_mean']:.0f} / – | {r['exit_code']} | {r['wall_s']:.0f} |"
+        )
+    lines += [
+        "",
+        f"`bench/results/drills.json` (`python bench/drills.py`), {data['machine']['cpus']} CPUs, CartPole-v1.",
+    ]
+    return "\n".join(lines)
+
+
 # (file under docs/, region name) → the generator of its content.
 REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("algorithm.md", "settings-table"): settings_table,
@@ -178,6 +206,7 @@ REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("benchmarks.md", "learning"): learning_table,
     ("benchmarks.md", "spider-speed"): spider_speed_table,
     ("benchmarks.md", "serve-latency"): serve_latency_table,
+    ("benchmarks.md", "drills"): drills_table,
 }
 
 

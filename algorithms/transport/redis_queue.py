@@ -12,7 +12,9 @@ A password is required: ``$REDIS_PASSWORD``, the first line of ``redis_password_
 (``redis://:PASSWORD@HOST:PORT/DB``); ``rediss://`` connects with TLS. The URL that configs, checkpoints,
 Tune's param space and logs hold carries no password (``app.experiment`` moves an inline one into
 ``$REDIS_PASSWORD``, which the Ray workers get through the runtime environment). Every call is retried with exponential
-back-off (0.1 s doubling to 5 s) while the connection is down, up to ``retry_s`` seconds. Payloads that
+back-off (0.1 s doubling to 5 s) while the connection is down, up to ``retry_s`` seconds; then an outage
+is declared and calls fail at once for ``OUTAGE_RECHECK_S`` before Redis is tried again (the callers send
+samples through Ray meanwhile, so an outage does not slow sampling down). Payloads that
 are malformed, of another schema version, over ``max_payload_bytes``, too deep, too large once decoded, or
 that do not match ``episode_spec`` (shapes, dtypes, finite values) are rejected and counted by reason in
 ``rejected`` (they are never unpickled: see ``algorithms.transport.trajectory_codec``).
@@ -62,6 +64,7 @@ return {items, redis.call('LLEN', KEYS[1]), tonumber(redis.call('GET', KEYS[3]) 
 
 
 PASSWORD_ENV = "REDIS_PASSWORD"
+OUTAGE_RECHECK_S = 2.0  # after retry_s of failures, calls fail at once for this long, then Redis is tried again
 SCHEMES = ("redis", "rediss")  # rediss: TLS
 SHAPE = "redis[s]://HOST:PORT/DB (password in REDIS_PASSWORD or redis_password_file, or redis://:PASSWORD@...)"
 
@@ -151,6 +154,7 @@ class RedisSampleQueue:
         # What the learner accepts (set by the algorithm from its spaces); None checks the structure only.
         self.episode_spec: EpisodeSpec | None = None
         self.reconnects = 0
+        self._down_until = 0.0  # after an outage is declared, calls fail at once until then
         # The list's depth and the dropped-steps counter as the last pop saw them.
         self.depth_at_last_pop = 0
         self.dropped_steps_at_last_pop = 0
@@ -175,6 +179,8 @@ class RedisSampleQueue:
 
     # --- retries ------------------------------------------------------------------------------
     def _call(self, fn: Callable[[], T]) -> T:
+        if time.monotonic() < self._down_until:  # an outage was declared: fail fast until it is re-checked
+            raise ConnectionError(f"Redis at {self.url} unreachable (re-checked every {OUTAGE_RECHECK_S:.0f} s)")
         delay, deadline = 0.1, time.monotonic() + self.retry_s
         while True:
             try:
@@ -183,6 +189,7 @@ class RedisSampleQueue:
                 raise
             except self._errors as err:
                 if time.monotonic() + delay > deadline:
+                    self._down_until = time.monotonic() + OUTAGE_RECHECK_S
                     raise ConnectionError(f"Redis at {self.url} unreachable for {self.retry_s:.0f} s: {err}") from err
                 logger.warning("Redis at %s: %s; retrying in %.1f s", self.url, err, delay)
                 self.reconnects += 1
