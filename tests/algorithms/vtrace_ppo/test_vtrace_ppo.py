@@ -435,3 +435,23 @@ def test_a_redis_outage_neither_stops_nor_stalls_training(ray_local):
     assert steps(during, "sample_queue", "num_failed_pops") > 0
     assert steps(after, "sample_queue", "num_env_steps_received") > received + 2000  # Redis again
     assert _updates(after) > _updates(during)
+
+
+@pytest.mark.slow
+def test_a_dead_remote_learner_ends_the_run(ray_local):
+    """kill -9 of a remote learner's process: ``train()`` raises naming it (the other learners would
+    otherwise wait for it in their all-reduce)."""
+    import os
+    import signal
+
+    from algorithms.vtrace_ppo.vtrace_ppo import LearnerFailedError
+
+    algo = small_config().learners(num_learners=1).build_algo()
+    try:
+        train_until(algo, lambda r: _updates(r) >= 1)
+        pid = algo.learner_group.foreach_learner(lambda learner: os.getpid()).result_or_errors[0].get()
+        os.kill(pid, signal.SIGKILL)
+        with pytest.raises(LearnerFailedError, match="learner 0"):
+            train_until(algo, lambda r: False, max_iters=10)
+    finally:
+        algo.stop()
