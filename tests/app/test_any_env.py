@@ -8,12 +8,12 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import textwrap
 from pathlib import Path
 
 import pytest
 
+from tests.app.test_cli import _drover as drover
 from tests.envs.test_user_envs import PACKAGE
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -21,17 +21,7 @@ TINY = ["model.actor_hiddens=[16]", "model.critic_hiddens=[16]"]
 
 
 def _drover(args: list[str], pythonpath: Path, timeout: float = 300) -> subprocess.CompletedProcess:
-    env = {**os.environ, "PYTHONPATH": f"{pythonpath}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"}
-    env.pop("RAY_ADDRESS", None)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "app", *args],
-        cwd=ROOT,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+    proc = drover(args, {"PYTHONPATH": f"{pythonpath}{os.pathsep}{os.environ.get('PYTHONPATH', '')}"})
     try:
         out, _ = proc.communicate(timeout=timeout)
     finally:

@@ -117,8 +117,9 @@ def test_help_has_examples(command, capsys):
     assert f"examples:\n  drover {command}" in capsys.readouterr().out
 
 
-def _drover(args: list[str], **kwargs) -> subprocess.Popen:
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+def _drover(args: list[str], extra_env: dict[str, str] | None = None, **kwargs) -> subprocess.Popen:
+    """``python -m app ARGS`` in its own process group (so that a test can kill all of it), no RAY_ADDRESS."""
+    env = {**os.environ, "PYTHONUNBUFFERED": "1", **(extra_env or {})}
     env.pop("RAY_ADDRESS", None)
     return subprocess.Popen(
         [sys.executable, "-m", "app", *args],

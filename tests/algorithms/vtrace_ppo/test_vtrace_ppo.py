@@ -358,6 +358,16 @@ def test_a_non_finite_loss_skips_its_update_and_is_counted(ray_local, monkeypatc
         algo.stop()
 
 
+def _assert_train_raises(config, error: type, match: str) -> None:
+    """``train()`` of an algorithm built from ``config`` raises ``error`` within 30 iterations."""
+    algo = config.build_algo()
+    try:
+        with pytest.raises(error, match=match):
+            train_until(algo, lambda r: False, max_iters=30)
+    finally:
+        algo.stop()
+
+
 def test_a_dead_learner_thread_ends_the_run(ray_local, monkeypatch):
     """An exception in the loss ends IMPALA's learner thread; sampling alone would go on. ``train()``
     raises instead, naming it."""
@@ -374,12 +384,7 @@ def test_a_dead_learner_thread_ends_the_run(ray_local, monkeypatch):
         return real(*args, **kwargs)
 
     monkeypatch.setattr(learner_module, "clipped_surrogate_loss", broken)
-    algo = small_config().build_algo()
-    try:
-        with pytest.raises(LearnerFailedError, match="learner thread died"):
-            train_until(algo, lambda r: False, max_iters=30)
-    finally:
-        algo.stop()
+    _assert_train_raises(small_config(), LearnerFailedError, "learner thread died")
 
 
 @pytest.mark.slow
@@ -398,12 +403,7 @@ def test_a_persistently_failing_env_ends_the_run_and_a_flaky_one_does_not(ray_lo
         assert result["fault_tolerance"]["num_remote_worker_restarts"] == 0  # no runner restart needed
     finally:
         flaky.stop()
-    broken = small_config("FlakyCartPole", {"raise": 1.0}).build_algo()
-    try:
-        with pytest.raises(EnvFailingError, match="failed 20 steps in a row"):
-            train_until(broken, lambda r: False, max_iters=30)
-    finally:
-        broken.stop()
+    _assert_train_raises(small_config("FlakyCartPole", {"raise": 1.0}), EnvFailingError, "failed 20 steps in a row")
 
 
 @pytest.mark.slow
