@@ -14,6 +14,7 @@ import json
 import math
 import os
 import signal
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,7 +79,9 @@ class _StopSignal:
     def _handle(self, signum, frame) -> None:
         if self.received is not None:  # a second signal: stop now, one line and no traceback
             name = signal.Signals(signum).name
-            raise SystemExit(f"drover: second signal ({name}): stopped without a final checkpoint")
+            # printed here: code that the exit unwinds through (Ray's, RLlib's) must not be able to lose it
+            print(f"drover: second signal ({name}): stopped without a final checkpoint", file=sys.stderr, flush=True)
+            raise SystemExit(1)
         self.received = signal.Signals(signum).name
 
     def __exit__(self, *exc) -> None:

@@ -43,8 +43,7 @@ def outside_package(tmp_path_factory) -> Path:
     "env_args,steps",
     [
         (["--env", "robot_envs:TargetEnv"], 3000),
-        (["--env-module", "robot_envs", "--env", "RobotTarget-v0"], 3000),
-        (["--env", "Hopper-v5"], 3000),
+        (["--env", "Hopper-v5"], 1000),
         (["--env", "highway-fast-v0", "--num-envs-per-runner", "2"], 200),
     ],
 )

@@ -84,21 +84,21 @@ def _latest_row(path: Path) -> dict | None:
 
 @pytest.mark.slow
 def test_a_killed_env_runner_is_restarted_and_training_goes_on(tmp_path):
-    """kill -9 of the only env runner, twice: RLlib restarts the actor, it rebuilds its env and pulls the
-    current weights and filter state, training continues, and the restarts are reported."""
+    """kill -9 of the only env runner: RLlib restarts the actor, it rebuilds its env and pulls the current
+    weights and filter state, training continues, and the restart is reported (bench/drills.py: ten)."""
     import time
 
     import psutil
 
     out = tmp_path / "run"
     proc = _drover(
-        ["train", "--env", "CartPole-v1", "--seed", "0", "--stop-timesteps", "150000", "--output", str(out)]
+        ["train", "--env", "CartPole-v1", "--seed", "0", "--stop-timesteps", "80000", "--output", str(out)]
         + ["--set", *TINY, "normalize_observations=true"]
     )
     kills, returns_at_kill = 0, []
     try:
         deadline = time.time() + 400
-        while kills < 2 and time.time() < deadline and proc.poll() is None:
+        while kills < 1 and time.time() < deadline and proc.poll() is None:
             row = _latest_row(out / "progress.csv")
             if row and int(row["env_steps"]) > 20_000 * (kills + 1) and int(row["env_runner_restarts"]) == kills:
                 runners = [
@@ -115,9 +115,9 @@ def test_a_killed_env_runner_is_restarted_and_training_goes_on(tmp_path):
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
-    assert kills == 2 and proc.returncode == 0, stdout[-3000:]
+    assert kills == 1 and proc.returncode == 0, stdout[-3000:]
     result = json.loads((out / "result.json").read_text())
-    assert result["env_runner_restarts"] >= 2 and result["env_steps"] >= 150_000
+    assert result["env_runner_restarts"] >= 1 and result["env_steps"] >= 80_000
     assert "runner restarts" in stdout
     # learning went on after the restarts (no learner state lost): the final return is above the return
     # at the first kill, and well above a random policy's ~22

@@ -85,7 +85,8 @@ def policy_file(checkpoints, tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def server(policy_file):
-    with _running_server(policy_file) as url:
+    """One server for every test: with a 1 s batch wait, which only requests in flight together pay."""
+    with _running_server(policy_file, "--batch-wait-ms", "1000") as url:
         yield url, policy_file
 
 
@@ -161,16 +162,16 @@ def test_unknown_routes_and_methods(server):
     assert _request(f"{url}/act", method="GET")[0] == 405
 
 
-def test_a_lone_request_pays_no_batch_wait(policy_file):
-    """The batch waits for more requests only while others are in flight: with a 1 s wait, one client's
-    requests still come back at once (a fixed wait would hold each for 1 s)."""
+def test_a_lone_request_pays_no_batch_wait(server):
+    """The batch waits for more requests only while others are in flight: with the server's 1 s wait,
+    one client's requests still come back at once (a fixed wait would hold each for 1 s)."""
+    url, _ = server
     body = json.dumps({"observation": to_json(_observations(1)[0])}).encode()
-    with _running_server(policy_file, "--batch-wait-ms", "1000") as url:
-        times = []
-        for _ in range(5):
-            start = time.perf_counter()
-            assert _request(f"{url}/act", body)[0] == 200
-            times.append(time.perf_counter() - start)
+    times = []
+    for _ in range(5):
+        start = time.perf_counter()
+        assert _request(f"{url}/act", body)[0] == 200
+        times.append(time.perf_counter() - start)
     assert max(times) < 0.5, times
 
 
