@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import NoReturn
 
-from app.evaluate import VIDEO_SUFFIXES
+from app.evaluate import HELD_OUT_SEED, REFERENCE_POLICIES, VIDEO_SUFFIXES
 from app.experiment import Experiment, UsageError, load_config_file, parse_overrides
 from app.placement import PLACEMENTS
 from app.presets import PRESETS
@@ -37,6 +37,8 @@ EVALUATE_EXAMPLES = """examples:
   drover evaluate --checkpoint runs/spider/checkpoints/final --episodes 10 --deterministic
   drover evaluate --checkpoint runs/driving/checkpoints/final --video runs/driving/drive.mp4
   drover evaluate --policy runs/spider/policy.onnx --episodes 10
+  drover evaluate --policy idm --episodes 200 --output runs/idm/evaluation.json   # the IDM/MOBIL driver
+  drover evaluate --policy idm --set env.lanes_count=2 env.stalled_vehicles=0 --episodes 50
 """
 
 EXPORT_EXAMPLES = """examples:
@@ -208,11 +210,21 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("evaluate", help="evaluate a checkpoint", epilog=EVALUATE_EXAMPLES, formatter_class=raw)
     source = e.add_mutually_exclusive_group(required=True)
     source.add_argument("--checkpoint", type=Path, help="checkpoint directory written by drover train")
-    source.add_argument("--policy", type=_onnx_path, help="exported policy FILE.onnx (drover export)")
+    source.add_argument(
+        "--policy",
+        type=_policy,
+        help=f"exported policy FILE.onnx (drover export), or a reference driver: {', '.join(REFERENCE_POLICIES)}",
+    )
     e.add_argument("--episodes", type=_number("--episodes", int, 1), default=5)
     e.add_argument("--video", type=_video_path, help="record the first episode to FILE.mp4 or FILE.gif")
     e.add_argument("--deterministic", action="store_true", help="take the mean / most likely action")
-    e.add_argument("--seed", type=int, default=0, help="seed of the first episode (then +1 per episode)")
+    e.add_argument(
+        "--seed",
+        type=_number("--seed", int, 0),
+        default=HELD_OUT_SEED,
+        help=f"seed of the first episode, then +1 per episode (default {HELD_OUT_SEED:,}: not a training seed)",
+    )
+    e.add_argument("--set", nargs="+", default=[], metavar="env.KEY=VALUE", help="env settings for the evaluation")
     e.add_argument("--output", type=Path, help="JSON report (default: CHECKPOINT/../evaluation.json)")
 
     x = sub.add_parser(
@@ -244,6 +256,24 @@ def build_parser() -> argparse.ArgumentParser:
         help="how long a batch waits for more requests",
     )
     return parser
+
+
+def _env_overrides(items: list[str]) -> dict:
+    """``--set env.KEY=VALUE ...`` of ``drover evaluate``: the env's settings only."""
+    overrides = parse_overrides(items)
+    other = sorted(set(overrides) - {"env"})
+    if other:
+        raise UsageError(f"--set: section {other[0]!r} does not apply to evaluate; allowed: env.KEY=VALUE")
+    return overrides.get("env", {})
+
+
+def _policy(text: str) -> Path | str:
+    if text in REFERENCE_POLICIES:
+        return text
+    if Path(text).suffix != ".onnx":
+        allowed = ", ".join(REFERENCE_POLICIES)
+        raise argparse.ArgumentTypeError(f"--policy {text!r}: expected a FILE.onnx (drover export) or {allowed}")
+    return _onnx_path(text)
 
 
 def _onnx_path(text: str) -> Path:
@@ -307,10 +337,20 @@ def main(argv: list[str] | None = None) -> int:
 
             if args.checkpoint is not None:
                 check_checkpoint(args.checkpoint)
-            output = args.output or (args.checkpoint or args.policy).parent / "evaluation.json"
-            output.parent.mkdir(parents=True, exist_ok=True)
+            env_overrides = _env_overrides(args.set)
+            if isinstance(args.policy, str):
+                output = args.output or Path("runs") / f"evaluate-{args.policy}" / "evaluation.json"
+            else:
+                output = args.output or (args.checkpoint or args.policy).parent / "evaluation.json"
             report = evaluate(
-                args.checkpoint, args.episodes, args.deterministic, args.video, args.seed, args.policy, output
+                args.checkpoint,
+                args.episodes,
+                args.deterministic,
+                args.video,
+                args.seed,
+                args.policy,
+                output,
+                env_overrides=env_overrides,
             )
             print(format_report(report))
             print(f"report: {output}")

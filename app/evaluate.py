@@ -1,70 +1,67 @@
-"""``drover evaluate``: run a checkpointed policy for N episodes, report per-env figures, render a video.
+"""``drover evaluate``: run a policy for N episodes, report per-env figures, render a video.
 
 No Ray cluster is started: the RLModule, the env-to-module connectors (with the observation filter's
 statistics, frozen) and the module-to-env connectors are loaded from the checkpoint as RLlib's
 ``policy inference with connectors`` recipe does, and the env is built from the
 ``drover_experiment.json`` that ``drover train`` writes beside every checkpoint. An exported policy
-(``--policy FILE.onnx``, see ``app.policy``) runs with onnxruntime, the env built from its sidecar.
+(``--policy FILE.onnx``, see ``app.policy``) runs with onnxruntime, the env built from its sidecar; the
+reference driver ``--policy idm`` (``envs.driving_reference``) needs no file. ``--set env.KEY=VALUE``
+changes the env's settings for the evaluation.
+
+Seeds: episode ``i`` resets with ``seed + i``, ``seed`` 1,000,000 by default; training envs are seeded
+``seed + worker index`` (RLlib's offset for its own evaluation runners is also 1,000,000), so the
+default evaluation scenarios are held out from training.
 
 Per-env figures:
 - every env: return and episode length (mean and std);
 - Spider-v0: forward speed (x displacement ÷ episode time, m/s) and falls (terminated episodes);
-- Driving-v0: collision rate (episodes ending in a crash), mean speed (m/s) and traffic violations
-  (unsignalled lane changes + times the ego starts speeding) per km driven.
+- Driving-v0: collisions, speed ÷ limit, off-road, rule violations and jerk, overall and by scenario
+  kind (``app.driving_figures``), also as a markdown table beside the JSON report.
 """
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, SupportsFloat, cast
 
 import numpy as np
 import numpy.typing as npt
 
+from app import driving_figures
 from app.experiment import UsageError
 
 VIDEO_SUFFIXES = (".mp4", ".gif")
+REFERENCE_POLICIES = {"idm": "Driving-v0"}  # rule-based drivers -> the env they drive
+HELD_OUT_SEED = 1_000_000
 
 
 class EpisodeStats:
-    """Accumulates one episode's figures from the env's ``info`` dicts."""
+    """Accumulates one episode's figures from the env's ``info`` dicts (``reset_info``: the reset's)."""
 
-    def __init__(self, env_name: str, dt: float) -> None:
+    def __init__(self, env_name: str, dt: float, reset_info: dict[str, Any] | None = None) -> None:
         self.env_name, self.dt = env_name, dt
         self.ret, self.length = 0.0, 0
-        self.x0: float | None = None
+        self.x0: float = (reset_info or {}).get("x_position", 0.0)
         self.x = 0.0
-        self.speed_sum = 0.0
-        self.violations = 0
-        self.was_speeding = False
-        self.crashed = False
-        self.distance = 0.0
+        self.driving = (
+            driving_figures.DrivingEpisode((reset_info or {}).get("scenario", {})) if env_name == "Driving-v0" else None
+        )
 
     def step(self, reward: SupportsFloat, info: dict[str, Any]) -> None:
         self.ret += float(reward)
         self.length += 1
         if "x_position" in info:
             self.x = info["x_position"]
-        if "speed" in info:
-            self.speed_sum += info["speed"]
-            speeding = bool(info.get("speeding", False))
-            self.violations += int(bool(info.get("unsignalled_lane_change", False)))
-            self.violations += int(speeding and not self.was_speeding)
-            self.was_speeding = speeding
-            self.crashed |= bool(info.get("crashed", False))
-            self.distance = float(info.get("distance", self.distance))
+        if self.driving is not None and "speed" in info:
+            self.driving.step(info)
 
     def summary(self, terminated: bool) -> dict[str, Any]:
         out: dict[str, Any] = {"return": self.ret, "length": self.length, "terminated": terminated}
         if self.env_name == "Spider-v0":
-            out["forward_speed"] = (self.x - (self.x0 or 0.0)) / max(self.length * self.dt, 1e-9)
+            out["forward_speed"] = (self.x - self.x0) / max(self.length * self.dt, 1e-9)
             out["fell"] = terminated
-        elif self.env_name == "Driving-v0":
-            out["crashed"] = self.crashed
-            out["mean_speed"] = self.speed_sum / max(self.length, 1)
-            out["violations"] = self.violations
-            out["distance_m"] = self.distance
+        elif self.driving is not None:
+            out.update(self.driving.summary())
         return out
 
 
@@ -82,10 +79,7 @@ def aggregate(env_name: str, episodes: list[dict[str, Any]]) -> dict[str, Any]:
         out["forward_speed_mean"] = float(np.mean([e["forward_speed"] for e in episodes]))
         out["falls"] = int(sum(e["fell"] for e in episodes))
     elif env_name == "Driving-v0":
-        km = sum(e["distance_m"] for e in episodes) / 1000.0
-        out["collision_rate"] = float(np.mean([e["crashed"] for e in episodes]))
-        out["mean_speed"] = float(np.mean([e["mean_speed"] for e in episodes]))
-        out["violations_per_km"] = sum(e["violations"] for e in episodes) / km if km > 0 else math.nan
+        out.update({k: v for k, v in driving_figures.aggregate(episodes).items() if k != "episodes"})
     out["per_episode"] = episodes
     return out
 
@@ -162,19 +156,40 @@ class _ExportedActor:
         self.obs = obs
 
 
+class _ReferenceActor:
+    """A rule-based driver (``--policy idm``) acting on the env's own state."""
+
+    def __init__(self, name: str, env_config: dict[str, Any]) -> None:
+        self.experiment: dict[str, Any] = {"env": REFERENCE_POLICIES[name], "env_config": env_config}
+
+    def reset(self, env: Any, obs: Any, info: dict[str, Any]) -> None:
+        from envs.driving_reference import IdmMobilDriver
+
+        self.driver = IdmMobilDriver(env.unwrapped)
+        self.driver.reset()
+
+    def act(self) -> Any:
+        return self.driver.act()
+
+    def observe(self, obs: Any, reward: float, info: dict[str, Any], terminated: bool, truncated: bool) -> None:
+        pass
+
+
 def evaluate(
     checkpoint: Path | None,
     episodes: int = 5,
     deterministic: bool = False,
     video: Path | None = None,
-    seed: int = 0,
-    policy: Path | None = None,
+    seed: int = HELD_OUT_SEED,
+    policy: Path | str | None = None,
     output: Path | None = None,
+    env_overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """Roll out ``episodes`` episodes of a checkpoint (or of an exported ``policy`` file); the first one is
-    recorded to ``video`` when given. With ``output``, the report so far is rewritten (atomically) after
-    every episode, ``"complete": false`` until the last: a long evaluation that is stopped keeps what it
-    measured."""
+    """Roll out ``episodes`` episodes of a checkpoint (or of an exported ``policy`` file, or of a reference
+    driver named in :data:`REFERENCE_POLICIES`); the first one is recorded to ``video`` when given. With
+    ``output``, the report so far is rewritten (atomically) after every episode, ``"complete": false``
+    until the last: a long evaluation that is stopped keeps what it measured; a Driving-v0 report also
+    gets its markdown table beside it (``.md``)."""
     import envs  # noqa: F401  (registers Spider-v0 / Driving-v0)
     from app.checkpoints import write_json_atomic
     from envs.user_envs import ensure_registered
@@ -182,27 +197,34 @@ def evaluate(
 
     if (checkpoint is None) == (policy is None):
         raise UsageError("give one of --checkpoint DIR or --policy FILE.onnx")
-    actor: _CheckpointActor | _ExportedActor
+    actor: _CheckpointActor | _ExportedActor | _ReferenceActor
     if checkpoint is not None:
         checkpoint = checkpoint.resolve()
         actor = _CheckpointActor(checkpoint, deterministic)
+    elif isinstance(policy, str):
+        actor = _ReferenceActor(policy, {})
     else:
         assert policy is not None
         actor = _ExportedActor(policy, deterministic, seed)
     env_name = actor.experiment["env"]
     ensure_registered(env_name, actor.experiment.get("env_modules", []))
     render = {"render_mode": "rgb_array"} if video else {}  # user envs need not take render_mode
-    env = make_env(env_name, **render, **actor.experiment["env_config"])
+    env_config = {**actor.experiment["env_config"], **(env_overrides or {})}
+    try:
+        env = make_env(env_name, **render, **env_config)
+    except (TypeError, ValueError) as err:
+        raise UsageError(f"--set env.*: {err}") from None
     fps = int(env.metadata.get("render_fps", 30))
     dt = float(getattr(env.unwrapped, "dt", 1.0 / fps))  # seconds per env step
     frame_every = max(1, round(1.0 / (dt * fps)))
     frames: list[npt.ArrayLike] = []
     results = []
+    if output is not None:
+        output.parent.mkdir(parents=True, exist_ok=True)
     for index in range(episodes):
         obs, info = env.reset(seed=seed + index)
         actor.reset(env, obs, info)
-        stats = EpisodeStats(env_name, dt)
-        stats.x0 = info.get("x_position", 0.0)
+        stats = EpisodeStats(env_name, dt, info)
         terminated = truncated = False
         while not (terminated or truncated):
             obs, reward, terminated, truncated, info = env.step(actor.act())
@@ -212,25 +234,34 @@ def evaluate(
                 frames.append(cast(np.ndarray, env.render()))  # an RGB array: render_mode="rgb_array"
         results.append(stats.summary(bool(terminated)))
         if output is not None and index + 1 < episodes:
-            partial = _report(env_name, results, checkpoint, policy, deterministic)
+            partial = _report(env_name, results, checkpoint, policy, deterministic, env_config, seed)
             write_json_atomic(output, {**partial, "complete": False})
     env.close()
-    report = _report(env_name, results, checkpoint, policy, deterministic)
+    report = _report(env_name, results, checkpoint, policy, deterministic, env_config, seed)
     if video:
         write_video(video, frames, fps=min(fps, round(1.0 / (dt * frame_every))))
         report["video"] = str(video)
     report["complete"] = True
     if output is not None:
         write_json_atomic(output, report)
+        if env_name == "Driving-v0":
+            name = str(policy) if checkpoint is None else checkpoint.name
+            output.with_suffix(".md").write_text(driving_figures.markdown_table({name: report}))
     return report
 
 
 def _report(
-    env_name: str, results: list, checkpoint: Path | None, policy: Path | None, deterministic: bool
+    env_name: str,
+    results: list,
+    checkpoint: Path | None,
+    policy: Path | str | None,
+    deterministic: bool,
+    env_config: dict[str, Any],
+    seed: int,
 ) -> dict[str, Any]:
     report = aggregate(env_name, results)
     source = {"checkpoint": str(checkpoint)} if checkpoint is not None else {"policy": str(policy)}
-    report.update({**source, "deterministic": deterministic})
+    report.update({**source, "deterministic": deterministic, "env_config": env_config, "first_seed": seed})
     return report
 
 
@@ -245,5 +276,5 @@ def write_video(path: Path, frames: list[npt.ArrayLike], fps: int) -> None:
 
 
 def format_report(report: dict[str, Any]) -> str:
-    keys = [k for k in report if k not in ("per_episode", "checkpoint")]
+    keys = [k for k in report if k not in ("per_episode", "checkpoint", "by_scenario", "env_config")]
     return "\n".join(f"{k}: {report[k]:.3f}" if isinstance(report[k], float) else f"{k}: {report[k]}" for k in keys)

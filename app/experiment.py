@@ -178,7 +178,7 @@ def env_spaces(env: str, env_modules: tuple[str, ...], env_config_json: str) -> 
 
 def load_config_file(path: str) -> dict[str, Any]:
     """A ``--config FILE.yaml`` layer; UsageError (one line) when it cannot be read or is not a mapping."""
-    import yaml  # type: ignore[import-untyped]
+    import yaml  # type: ignore[import-untyped, unused-ignore]
 
     try:
         layer = yaml.safe_load(Path(path).read_text())

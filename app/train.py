@@ -90,7 +90,8 @@ class _StopSignal:
 
 
 def init_ray(num_cpus: int | None = None, env_vars: dict[str, str] | None = None) -> bool:
-    """Join ``RAY_ADDRESS`` when set (as inside ``ray job submit``), else start an embedded local Ray;
+    """Join ``RAY_ADDRESS`` when set (as inside ``ray job submit``), else start an embedded local Ray on
+    127.0.0.1 (``app.local_ray``);
     ``env_vars`` go to every worker through the job's runtime environment. False if Ray was already up."""
     import ray
 
@@ -100,8 +101,9 @@ def init_ray(num_cpus: int | None = None, env_vars: dict[str, str] | None = None
     if os.environ.get("RAY_ADDRESS"):
         ray.init(address=os.environ["RAY_ADDRESS"], runtime_env=runtime_env)
     else:
-        cpus = num_cpus or max(os.cpu_count() or 1, 2) + 1
-        ray.init(num_cpus=cpus, include_dashboard=False, runtime_env=runtime_env)
+        from app.local_ray import start_local_ray
+
+        start_local_ray(num_cpus or max(os.cpu_count() or 1, 2) + 1, runtime_env=runtime_env)
     return True
 
 

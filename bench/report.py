@@ -198,6 +198,18 @@ def drills_table() -> str:
     return "\n".join(lines)
 
 
+def driving_table() -> str:
+    data = _results("driving_table.json")
+    lines = [data["table"].rstrip("\n"), ""]  # app.driving_figures.markdown_table, written by the bench
+    config = ", ".join(f"{k}={v}" for k, v in data["env_config"].items()) or "Driving-v0's defaults"
+    walls = ", ".join(f"{name} {s:.0f} s" for name, s in data["wall_s"].items())
+    lines.append(
+        f"`bench/results/driving_table.json`: {data['episodes']} episodes per driver from seed "
+        f"{data['first_seed']:,}; env settings: {config}; evaluation wall time: {walls}."
+    )
+    return "\n".join(lines)
+
+
 # (file under docs/, region name) → the generator of its content.
 REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("algorithm.md", "settings-table"): settings_table,
@@ -206,6 +218,7 @@ REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("benchmarks.md", "learning"): learning_table,
     ("benchmarks.md", "spider-speed"): spider_speed_table,
     ("benchmarks.md", "serve-latency"): serve_latency_table,
+    ("benchmarks.md", "driving-table"): driving_table,
     ("benchmarks.md", "drills"): drills_table,
 }
 

@@ -60,7 +60,7 @@ DEFAULT_REWARD_WEIGHTS: dict[str, float] = {
     "arrival": 10.0,
     "collision": 20.0,
     "offroad": 2.0,
-    "speeding": 1.0,
+    "speeding": 2.0,  # > progress's 1.0: above the limit each m/s costs more than it earns
     "unsignalled_lane_change": 0.5,
     "jerk": 0.02,
     "steering_rate": 0.05,
@@ -175,6 +175,7 @@ class DrivingEnv(AbstractEnv):
     def _reset(self) -> None:
         cfg = self.cfg
         self.lanes = self._draw("lanes_count")
+        self.density = self._draw("traffic_density")
         self.speed_limit = self._draw("speed_limit")
         self.friction = self._draw("friction")
         self.noise = self._draw("sensor_noise")
@@ -194,7 +195,7 @@ class DrivingEnv(AbstractEnv):
         self.controlled_vehicles = [ego]
         self.start_x = float(ego.position[0])
 
-        n_traffic = round(self._draw("traffic_density") * 3 * self.lanes)
+        n_traffic = round(self.density * 3 * self.lanes)
         for _ in range(n_traffic):
             self._spawn_driver(ego.position[0] - 60.0, ego.position[0] + 250.0)
         for _ in range(self._draw("stalled_vehicles")):
@@ -267,8 +268,10 @@ class DrivingEnv(AbstractEnv):
             "speed_limit": self.speed_limit,
             "friction": self.friction,
             "sensor_noise": self.noise,
+            "traffic_density": self.density,
             "traffic": len(self.road.vehicles) - 1,
-            "hazards": len(self.road.objects),
+            "stalled_vehicles": sum(isinstance(o, StalledVehicle) for o in self.road.objects),
+            "pedestrians": sum(isinstance(o, Pedestrian) for o in self.road.objects),
         }
 
     def step(self, action: Any) -> tuple[dict, float, bool, bool, dict]:
@@ -291,6 +294,8 @@ class DrivingEnv(AbstractEnv):
         x_before = float(ego.position[0])
         self.road.act()
         self.road.step(dt)
+        for driver in self.road.vehicles:  # IDM's gap term brakes below zero at standstill: queue, never reverse
+            driver.speed = max(driver.speed, 0.0)
         self._move_pedestrians(dt)
         self._recycle_traffic()
         self.time += dt
@@ -301,6 +306,7 @@ class DrivingEnv(AbstractEnv):
         terms = {k: weights[k] * terms_raw[k] for k in weights}
         reward = float(sum(terms.values()))
 
+        jerk = (accel - self.last_accel) / dt
         self.last_controls = np.array([steer, throttle, brake])
         self.last_signal = signal
         self.last_accel, self.last_steering = accel, delta
@@ -310,12 +316,16 @@ class DrivingEnv(AbstractEnv):
         info = {
             "reward_terms": terms,
             "speed": float(ego.speed),
+            "speed_limit": self.speed_limit,
+            "jerk": jerk,
             "crashed": bool(ego.crashed),
             "offroad": bool(self._off_road_by() > 0.0),
             "arrived": bool(arrived),
             "speeding": bool(ego.speed > self.speed_limit),
             "unsignalled_lane_change": bool(terms_raw["unsignalled_lane_change"] < 0),
             "distance": float(ego.position[0]) - self.start_x,
+            "lane": self.ego_lane,
+            "turn_signal": signal,
         }
         return self._observe(), reward, terminated, truncated, info
 

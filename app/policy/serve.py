@@ -35,6 +35,7 @@ from ray import serve
 from starlette.requests import Request
 from starlette.responses import JSONResponse
 
+from app.local_ray import start_local_ray
 from app.policy.onnx_policy import BadObservation, OnnxPolicy, to_json
 
 DEFAULT_PORT = 8000
@@ -187,7 +188,7 @@ def serve_policy(
         previous = {s: signal.signal(s, lambda *_: stop.set()) for s in (signal.SIGINT, signal.SIGTERM)}
         saved_env = dict(os.environ)
         os.environ.update(throughput_optimized_env(port))
-        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, _node_ip_address="127.0.0.1")
+        start_local_ray(2, log_to_driver=False)
         try:
             serve.start(
                 http_options={"host": host, "port": _spare_port(host)}, logging_config={"enable_access_log": False}

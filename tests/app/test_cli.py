@@ -81,6 +81,10 @@ ROOT = Path(__file__).resolve().parents[2]
         (["evaluate", "--checkpoint", "/nonexistent"], "--checkpoint '/nonexistent': not an RLlib checkpoint"),
         (["evaluate", "--checkpoint", "/tmp", "--video", "a.avi"], "--video 'a.avi': allowed suffixes: .mp4, .gif"),
         (["evaluate", "--checkpoint", "/tmp", "--episodes", "0"], "--episodes '0'"),
+        (["evaluate", "--policy", "idm", "--set", "lr=1"], "section 'training' does not apply to evaluate"),
+        (["evaluate", "--policy", "idm", "--set", "env.lanes_count=9"], "'lanes_count' = 9 is out of range"),
+        (["evaluate", "--policy", "sumo"], "expected a FILE.onnx (drover export) or idm"),
+        (["evaluate", "--policy", "idm", "--seed", "-1"], "--seed '-1'"),
     ],
 )
 def test_bad_input_is_one_line_and_exit_2_before_ray(argv, message, capsys, monkeypatch):

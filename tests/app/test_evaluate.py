@@ -29,20 +29,42 @@ def test_spider_figures_from_infos():
 
 
 def test_driving_figures_from_infos():
-    stats = EpisodeStats("Driving-v0", dt=0.1)
+    scenario = {"stalled_vehicles": 1, "pedestrians": 0, "friction": 0.9, "traffic_density": 0.5}
+    stats = EpisodeStats("Driving-v0", dt=0.1, reset_info={"scenario": scenario})
+    limit = {"speed_limit": 25.0}
     infos = [
-        {"speed": 20.0, "speeding": False, "distance": 2.0},
-        {"speed": 30.0, "speeding": True, "distance": 5.0},  # starts speeding: 1 violation
-        {"speed": 30.0, "speeding": True, "distance": 8.0},  # still speeding: not a new one
-        {"speed": 20.0, "unsignalled_lane_change": True, "crashed": True, "distance": 10.0},
+        {"speed": 20.0, "speeding": False, "distance": 2.0, "lane": 0, "jerk": 3.0},
+        {"speed": 30.0, "speeding": True, "distance": 5.0, "lane": 0, "jerk": 4.0},  # starts speeding
+        {"speed": 30.0, "speeding": True, "distance": 8.0, "lane": 1},  # still speeding: not a new onset
+        {"speed": 20.0, "unsignalled_lane_change": True, "crashed": True, "distance": 10.0, "lane": 1},
     ]
     for info in infos:
-        stats.step(0.5, info)
+        stats.step(0.5, {**limit, **info})
     ep = stats.summary(terminated=True)
     assert ep["violations"] == 2 and ep["crashed"] and ep["mean_speed"] == pytest.approx(25.0)
-    report = aggregate("Driving-v0", [ep, {**ep, "crashed": False, "violations": 0, "distance_m": 990.0}])
-    assert report["collision_rate"] == 0.5
+    assert ep["speed_fraction"] == pytest.approx(1.0) and ep["lane_changes"] == 1
+    assert ep["jerk_rms"] == pytest.approx(math.sqrt((9 + 16) / 4))
+    assert ep["scenario_kinds"] == ["stalled cars"]
+    other = {**ep, "crashed": False, "violations": 0, "speeding_onsets": 0, "unsignalled_lane_changes": 0}
+    report = aggregate("Driving-v0", [ep, {**other, "distance_m": 990.0, "scenario_kinds": ["none of these"]}])
+    assert report["collision_rate"] == 0.5 and report["collisions_per_100km"] == pytest.approx(100.0)
     assert report["violations_per_km"] == pytest.approx(2 / 1.0)
+    assert report["by_scenario"]["stalled cars"]["collision_rate"] == 1.0
+    assert report["by_scenario"]["none of these"]["collision_rate"] == 0.0
+    assert report["by_scenario"]["pedestrians"] == {"episodes": 0}
+
+
+def test_the_reference_driver_is_evaluated_without_a_checkpoint(tmp_path):
+    """``--policy idm``: the same figures and a markdown table, the env changed with ``--set env.*``."""
+    out = tmp_path / "idm.json"
+    args = ["evaluate", "--policy", "idm", "--episodes", "2", "--set", "env.duration_s=3", "env.lanes_count=2"]
+    assert main([*args, "--output", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["policy"] == "idm" and report["episodes"] == 2 and report["first_seed"] == 1_000_000
+    assert report["env_config"] == {"duration_s": 3, "lanes_count": 2}
+    assert all(e["length"] == 30 for e in report["per_episode"])  # 3 s at 10 Hz, no crash
+    table = out.with_suffix(".md").read_text()
+    assert "| idm | all | 2 |" in table and "speed ÷ limit" in table
 
 
 def _checkpoint(tmp_path, env: str, env_config: dict) -> str:

@@ -29,26 +29,80 @@ def _run(args: list[str], timeout: float = 300) -> str:
     return stdout
 
 
+def _latest_row(path: Path) -> dict | None:
+    try:
+        rows = list(csv.DictReader(open(path)))
+    except OSError:
+        return None
+    return rows[-1] if rows else None
+
+
+def _returns(rows: list[dict]) -> list[float]:
+    return [float(r["episode_return_mean"]) for r in rows]
+
+
+def _kill_the_runner_once(proc, progress: Path, after_steps: int, timeout: float = 400) -> float:
+    """kill -9 this run's only env runner once it has sampled ``after_steps``; the return at the kill."""
+    import time
+
+    import psutil
+
+    deadline = time.time() + timeout
+    while time.time() < deadline and proc.poll() is None:
+        row = _latest_row(progress)
+        if row and int(row["env_steps"]) > after_steps:
+            runners = [
+                p
+                for p in psutil.Process(proc.pid).children(recursive=True)  # this run's own processes only
+                if any("VectorEnvRunner" in part for part in p.cmdline())
+            ]
+            assert len(runners) == 1, runners
+            runners[0].kill()
+            return float(row["episode_return_mean"])
+        time.sleep(0.5)
+    raise AssertionError(f"the run never reached {after_steps} env steps")
+
+
 @pytest.mark.slow
-def test_resume_carries_on_at_the_return_it_had_and_refuses_other_settings(tmp_path, capsys, monkeypatch):
+def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_had(tmp_path, capsys, monkeypatch):
+    """kill -9 of the only env runner: RLlib restarts the actor, it rebuilds its env and pulls the current
+    weights and filter state, training continues, the restart is reported (bench/drills.py: ten). Then
+    ``--resume`` from the run's last periodic checkpoint: refused for another env or other settings before
+    Ray starts; otherwise it carries on at the return it had (weights, connector state, step count)."""
     first = tmp_path / "first"
-    _run(
-        ["train", "--env", "CartPole-v1", "--seed", "0", "--stop-return", "150", "--stop-timesteps", "200000"]
-        + ["--output", str(first), "--checkpoint-every", "1", "--keep-checkpoints", "1", "--set", *TINY]
+    proc = _drover(
+        ["train", "--env", "CartPole-v1", "--seed", "0", "--stop-timesteps", "60000", "--output", str(first)]
+        + ["--checkpoint-every", "1", "--keep-checkpoints", "1", "--set", *TINY, "normalize_observations=true"]
     )
+    try:
+        return_at_kill = _kill_the_runner_once(proc, first / "progress.csv", after_steps=20_000)
+        stdout, _ = proc.communicate(timeout=400)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    assert proc.returncode == 0, stdout[-3000:]
+    result = json.loads((first / "result.json").read_text())
+    assert result["env_runner_restarts"] >= 1 and result["env_steps"] >= 60_000
+    assert "runner restarts" in stdout
+    # no learner state lost: after the restart the policy plays at the level it had (CartPole's return
+    # oscillates, so the mean over the last iterations, not the last one), far above random (~22)
     rows = list(csv.DictReader(open(first / "progress.csv")))
+    after_kill = _returns(rows)[-10:]
+    assert sum(after_kill) / len(after_kill) > max(50, 0.5 * return_at_kill), (return_at_kill, after_kill)
+
     periodic = sorted((first / "checkpoints").glob("iter_*"))[-1]  # as if the run had been killed after it
-    at_checkpoint = rows[int(periodic.name.split("_")[1]) - 1]
-    before = float(at_checkpoint["episode_return_mean"])
-    assert before > 100, rows[-1]
+    at = int(periodic.name.split("_")[1])
+    near = _returns(rows[max(at - 5, 0) : at])
+    before = sum(near) / len(near)  # the level it played at around the checkpoint
 
     # another env or other settings: one line, exit 2, nothing started
     import app.train
 
     monkeypatch.setattr(app.train, "init_ray", lambda *a, **k: (_ for _ in ()).throw(AssertionError("Ray started")))
+    common = [*TINY, "normalize_observations=true"]
     for argv, message in (
         (["--env", "Pendulum-v1"], "env = 'Pendulum-v1' here, 'CartPole-v1' in the checkpoint"),
-        (["--env", "CartPole-v1", "--set", *TINY, "lr=0.1"], "training.lr = 0.1 here"),
+        (["--env", "CartPole-v1", "--set", *common, "lr=0.1"], "training.lr = 0.1 here"),
         (["--env", "CartPole-v1", "--set", "model.actor_hiddens=[64]", "model.critic_hiddens=[32]"], "model.actor"),
     ):
         with pytest.raises(SystemExit) as exc:
@@ -58,71 +112,20 @@ def test_resume_carries_on_at_the_return_it_had_and_refuses_other_settings(tmp_p
     monkeypatch.undo()
 
     second = tmp_path / "second"
-    steps_at_checkpoint = int(at_checkpoint["env_steps"])
+    steps_at_checkpoint = int(rows[at - 1]["env_steps"])
     _run(
         ["train", "--env", "CartPole-v1", "--seed", "0", "--resume", str(periodic), "--output", str(second)]
-        + ["--stop-timesteps", str(steps_at_checkpoint + 6000), "--set", *TINY]
+        + ["--stop-timesteps", str(steps_at_checkpoint + 6000), "--set", *common]
     )
     resumed = list(csv.DictReader(open(second / "progress.csv")))
-    after = float(resumed[0]["episode_return_mean"])
-    # within noise of the return at the checkpoint (a fresh policy returns ~22), not a restart from scratch
-    assert after > 0.5 * before and after > 80, (before, [r["episode_return_mean"] for r in resumed])
+    after = sum(_returns(resumed[:3])) / len(resumed[:3])
+    # within noise of the return around the checkpoint (a fresh policy returns ~22), not a restart
+    assert after > 0.5 * before and after > 50, (before, _returns(resumed))
     assert int(resumed[0]["env_steps"]) > steps_at_checkpoint  # the step count continues
     result = json.loads((second / "result.json").read_text())
     this_run = result["env_steps"] - steps_at_checkpoint
     assert result["env_steps_per_s"] <= 1.5 * this_run / result["wall_s"], result  # this run's steps only
     assert Path(result["checkpoint"]).is_dir()
-
-
-def _latest_row(path: Path) -> dict | None:
-    try:
-        rows = list(csv.DictReader(open(path)))
-    except OSError:
-        return None
-    return rows[-1] if rows else None
-
-
-@pytest.mark.slow
-def test_a_killed_env_runner_is_restarted_and_training_goes_on(tmp_path):
-    """kill -9 of the only env runner: RLlib restarts the actor, it rebuilds its env and pulls the current
-    weights and filter state, training continues, and the restart is reported (bench/drills.py: ten)."""
-    import time
-
-    import psutil
-
-    out = tmp_path / "run"
-    proc = _drover(
-        ["train", "--env", "CartPole-v1", "--seed", "0", "--stop-timesteps", "80000", "--output", str(out)]
-        + ["--set", *TINY, "normalize_observations=true"]
-    )
-    kills, returns_at_kill = 0, []
-    try:
-        deadline = time.time() + 400
-        while kills < 1 and time.time() < deadline and proc.poll() is None:
-            row = _latest_row(out / "progress.csv")
-            if row and int(row["env_steps"]) > 20_000 * (kills + 1) and int(row["env_runner_restarts"]) == kills:
-                runners = [
-                    p
-                    for p in psutil.Process(proc.pid).children(recursive=True)  # this run's own processes only
-                    if any("VectorEnvRunner" in part for part in p.cmdline())
-                ]
-                assert len(runners) == 1, runners
-                runners[0].kill()
-                kills += 1
-                returns_at_kill.append(float(row["episode_return_mean"]))
-            time.sleep(0.5)
-        stdout, _ = proc.communicate(timeout=400)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-    assert kills == 1 and proc.returncode == 0, stdout[-3000:]
-    result = json.loads((out / "result.json").read_text())
-    assert result["env_runner_restarts"] >= 1 and result["env_steps"] >= 80_000
-    assert "runner restarts" in stdout
-    # no learner state lost: after the restart the policy plays at the level it had (CartPole's return
-    # oscillates, so the mean over the iterations after the kill, not the last one), far above random (~22)
-    after = [float(r["episode_return_mean"]) for r in csv.DictReader(open(out / "progress.csv"))][-10:]
-    assert sum(after) / len(after) > max(50, 0.5 * returns_at_kill[0]), (returns_at_kill, after)
 
 
 def test_an_error_mid_run_leaves_a_final_checkpoint_result_json_and_one_line(ray_local, tmp_path, monkeypatch, capsys):

@@ -62,7 +62,8 @@ def test_reset_is_deterministic_under_seed():
 def test_scenarios_are_procedural():
     env = DrivingEnv()
     seen = [env.reset(seed=s)[1]["scenario"] for s in range(20)]
-    for key in ("lanes_count", "speed_limit", "friction", "sensor_noise", "traffic", "hazards"):
+    keys = ("lanes_count", "speed_limit", "friction", "sensor_noise", "traffic_density", "traffic")
+    for key in (*keys, "stalled_vehicles", "pedestrians"):
         assert len({round(float(sc[key]), 6) for sc in seen}) > 1, key
     assert {sc["lanes_count"] for sc in seen} <= {2, 3, 4}
     env = DrivingEnv(lanes_count=3, speed_limit=25.0, stalled_vehicles=2, pedestrians=1)

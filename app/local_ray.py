@@ -1,0 +1,47 @@
+"""The embedded local Ray that ``drover train`` / ``tune`` / ``serve`` start when no ``RAY_ADDRESS`` is
+given: every socket on the loopback interface.
+
+Ray binds each of its gRPC servers (GCS, raylet, object manager, every worker) and its agents' ports
+to loopback only when the node's IP is ``127.0.0.1``; on Linux ``ray.init(_node_ip_address="127.0.0.1")``
+is rewritten to the machine's routable IP unless ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER=0`` (Ray's
+single-machine mode, the default on macOS and Windows). That setting holds for the processes this
+``ray.init`` starts and for the driver while it connects, then the driver's own setting is restored, so
+a later ``ray start --address`` or ``ray.cluster_utils.Cluster`` in the same process still works. To
+listen on other interfaces, start a cluster (``ray start --head``, ``cluster.yaml``) and set
+``RAY_ADDRESS``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+from collections.abc import Iterator
+from typing import Any
+
+LOOPBACK = "127.0.0.1"
+SINGLE_MACHINE_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+
+
+@contextlib.contextmanager
+def _single_machine() -> Iterator[None]:
+    from ray._private import ray_constants
+
+    saved_env, saved_flag = os.environ.get(SINGLE_MACHINE_VAR), ray_constants.ENABLE_RAY_CLUSTER
+    os.environ[SINGLE_MACHINE_VAR] = "0"
+    ray_constants.ENABLE_RAY_CLUSTER = False
+    try:
+        yield
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = saved_flag
+        if saved_env is None:
+            os.environ.pop(SINGLE_MACHINE_VAR, None)
+        else:
+            os.environ[SINGLE_MACHINE_VAR] = saved_env
+
+
+def start_local_ray(num_cpus: int, **kwargs: Any) -> None:
+    """``ray.init`` of a new single-machine Ray bound to 127.0.0.1 (``kwargs`` go to ``ray.init``)."""
+    import ray
+
+    with _single_machine():
+        ray.init(num_cpus=num_cpus, include_dashboard=False, _node_ip_address=LOOPBACK, **kwargs)

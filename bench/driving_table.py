@@ -1,0 +1,84 @@
+"""The Driving-v0 table: the IDM/MOBIL reference driver beside trained policies, on the same held-out
+scenarios, scored by ``drover evaluate``'s own code (``app.driving_figures``).
+
+    python bench/driving_table.py --episodes 200 --checkpoint "Drover (lidar)=models/driving-v0"
+
+Every driver gets the same env settings (the first checkpoint's, or Driving-v0's defaults) and the same
+seeds (``--seed`` … ``--seed + episodes − 1``; 1,000,000 by default: never a training seed). Writes
+``bench/results/driving_table.json`` (the reports, per-episode figures left out) and prints the markdown
+table that ``bench/report.py`` puts in ``docs/benchmarks.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from app import driving_figures  # noqa: E402
+from app.evaluate import HELD_OUT_SEED, evaluate  # noqa: E402
+from app.experiment import EXPERIMENT_FILE  # noqa: E402
+
+RESULTS = ROOT / "bench" / "results" / "driving_table.json"
+
+
+def _named(text: str) -> tuple[str, Path]:
+    name, sep, path = text.partition("=")
+    if not sep or not name:
+        raise argparse.ArgumentTypeError(f"--checkpoint {text!r}: expected NAME=DIR")
+    if not (Path(path) / EXPERIMENT_FILE).is_file():
+        raise argparse.ArgumentTypeError(f"--checkpoint {text!r}: {path} has no {EXPERIMENT_FILE}")
+    return name, Path(path)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--episodes", type=int, default=200)
+    parser.add_argument("--seed", type=int, default=HELD_OUT_SEED)
+    parser.add_argument("--checkpoint", type=_named, action="append", default=[], metavar="NAME=DIR")
+    parser.add_argument("--out", type=Path, default=RESULTS)
+    args = parser.parse_args(argv)
+
+    env_config = {}
+    if args.checkpoint:
+        env_config = json.loads((args.checkpoint[0][1] / EXPERIMENT_FILE).read_text())["env_config"]
+    drivers: list[tuple[str, Path | None]] = [("IDM/MOBIL", None), *args.checkpoint]
+    reports, seconds = {}, {}
+    for name, checkpoint in drivers:
+        start = time.perf_counter()
+        if checkpoint is None:
+            report = evaluate(None, args.episodes, seed=args.seed, policy="idm", env_overrides=env_config)
+        else:
+            report = evaluate(checkpoint, args.episodes, deterministic=True, seed=args.seed, env_overrides=env_config)
+        seconds[name] = time.perf_counter() - start
+        reports[name] = {k: v for k, v in report.items() if k != "per_episode"}
+        print(f"{name}: {args.episodes} episodes in {seconds[name]:.0f} s", flush=True)
+    table = driving_figures.markdown_table(reports)
+    print(table)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(
+        json.dumps(
+            {
+                "episodes": args.episodes,
+                "first_seed": args.seed,
+                "env_config": env_config,
+                "reports": reports,
+                "table": table,
+                "wall_s": seconds,
+                "machine": {"python": platform.python_version()},
+            },
+            indent=1,
+        )
+        + "\n"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
