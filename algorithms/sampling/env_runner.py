@@ -48,6 +48,7 @@ from ray.rllib.utils.metrics import RLMODULE_INFERENCE_TIMER, WEIGHTS_SEQ_NO
 from ray.rllib.utils.spaces.space_utils import unbatch
 
 from algorithms.rllib_compat import EnvRunnerInternals
+from algorithms.sampling import rng_state
 from algorithms.sampling.batched_connectors import BatchedObservations
 from algorithms.sampling.finite_env_outputs import FiniteEnvOutputs
 from algorithms.sampling.observation_filter import BatchMeanStdFilter
@@ -118,6 +119,13 @@ class VectorEnvRunner(EnvRunnerInternals, SingleAgentEnvRunner):
         self.guard = guard
         self._non_finite_logged = getattr(self, "_non_finite_logged", 0)
         self._episode_callbacks: dict[str, bool] = {}
+
+    def get_rng_state(self) -> dict[str, Any]:
+        """This process's and its sub-envs' random state (``algorithms.sampling.rng_state``)."""
+        return rng_state.capture(rng_state.sub_envs(getattr(self, "env", None)))
+
+    def set_rng_state(self, state: dict[str, Any] | None) -> bool:
+        return rng_state.restore(state, rng_state.sub_envs(getattr(self, "env", None)))
 
     @override(SingleAgentEnvRunner)
     def get_metrics(self) -> Any:

@@ -51,6 +51,7 @@ from algorithms.rllib_compat import (
     local_learner,
     set_learner_weights_seq_no,
 )
+from algorithms.sampling import rng_state
 from algorithms.sampling.batched_connectors import (
     ENV_TO_MODULE_DEFAULTS,
     MODULE_TO_ENV_DEFAULTS,
@@ -67,6 +68,8 @@ from algorithms.transport.trajectory_codec import EpisodeSpec, encode_weights
 from algorithms.vtrace_ppo.learner import InProcessEpisodes, VTracePPOTorchLearner
 from algorithms.vtrace_ppo.rl_module import ActorCriticModule, validate_model_config
 from algorithms.vtrace_ppo.settings import ADDED_TRAINING, SETTINGS, UNUSED_INHERITED
+
+RNG_STATE = "drover_rng_state"  # the algorithm state's key for the random state of driver and runners
 
 logger = logging.getLogger(__name__)
 
@@ -331,13 +334,33 @@ class VTracePPO(IMPALA):
             self._redis.close()
         super().cleanup()
 
-    # --- restore ------------------------------------------------------------------------------------
+    # --- save and restore ---------------------------------------------------------------------------
+    @override(IMPALA)
+    def get_state(self, components=None, *, not_components=None, **kwargs) -> dict[str, Any]:
+        """RLlib's state plus ``RNG_STATE``: the driver's and every remote runner's random state (by
+        runner index), so that a resumed run does not replay the random streams of its start."""
+        state = super().get_state(components, not_components=not_components, **kwargs)
+        if self._check_component(RNG_STATE, components, not_components):
+            runners: dict[int, Any] = {}
+            group = self.env_runner_group
+            if group is not None and group.num_remote_env_runners() > 0:
+                runners = dict(group.foreach_env_runner(_runner_rng_state, local_env_runner=False))
+            state[RNG_STATE] = {"driver": rng_state.capture([]), "env_runners": runners}
+        return state
+
     @override(IMPALA)
     def set_state(self, state: dict[str, Any]) -> None:
         """Also the last step of ``restore_from_path`` (RLlib's restores the components, then calls
         this with the algorithm's own state), so a restore pushes to the runners once."""
         super().set_state(state)
         self.push_restored_state_to_env_runners()
+        saved = state.get(RNG_STATE)
+        if saved:
+            rng_state.restore(saved["driver"], [])
+            group = self.env_runner_group
+            if group is not None and group.num_remote_env_runners() > 0:
+                runners = saved["env_runners"]
+                group.foreach_env_runner(lambda r, s=runners: _set_runner_rng_state(r, s), local_env_runner=False)
 
     def push_restored_state_to_env_runners(self) -> None:
         """Make the restored connector state and weights win over anything the runners hold.
@@ -366,6 +389,16 @@ class VTracePPO(IMPALA):
         if server is not None:
             ray.get(server.push.remote(state))
         group.foreach_env_runner(lambda runner, s=state: runner.set_state(s), local_env_runner=False)
+
+
+def _runner_rng_state(runner: Any) -> tuple[int, Any]:
+    get = getattr(runner, "get_rng_state", None)  # a user's own env_runner_cls may not have it
+    return runner.worker_index, get() if get is not None else None
+
+
+def _set_runner_rng_state(runner: Any, states: dict[int, Any]) -> None:
+    if hasattr(runner, "set_rng_state"):
+        runner.set_rng_state(states.get(runner.worker_index))
 
 
 register_trainable("VTracePPO", VTracePPO)

@@ -170,6 +170,16 @@ def _remote_filter_stats(algo):
     return [_filter_stats(s) for s in states]
 
 
+def _same(a, b) -> bool:
+    if isinstance(a, dict):
+        return isinstance(b, dict) and a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, (list, tuple)):
+        return isinstance(b, (list, tuple)) and len(a) == len(b) and all(map(_same, a, b))
+    if isinstance(a, np.ndarray):
+        return np.array_equal(a, b)
+    return a == b
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("into", ["new algorithm", "running algorithm"])
 def test_observation_filter_is_restored_into_remote_runners(ray_local, tmp_path, into):
@@ -187,6 +197,17 @@ def test_observation_filter_is_restored_into_remote_runners(ray_local, tmp_path,
 
     if into == "new algorithm":
         restored = Algorithm.from_checkpoint(checkpoint)
+        # the runners' random state comes back too (a resume does not replay the run's first draws)
+        import pickle
+        from pathlib import Path
+
+        from algorithms.vtrace_ppo.vtrace_ppo import RNG_STATE
+
+        saved = pickle.loads((Path(checkpoint) / "algorithm_state.pkl").read_bytes())[RNG_STATE]["env_runners"]
+        got = restored.env_runner_group.foreach_env_runner(
+            lambda r: (r.worker_index, r.get_rng_state()), local_env_runner=False
+        )
+        assert sorted(saved) == [1, 2] and all(_same(state, saved[index]) for index, state in got)
     else:  # a live algorithm whose runners have statistics of their own
         restored = config.build_algo()
         train_until(restored, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 3000)
