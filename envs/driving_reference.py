@@ -64,9 +64,20 @@ class IdmMobilDriver:
         return int(np.clip(round(vehicle.position[1] / LANE_WIDTH), 0, self.env.lanes - 1))
 
     def neighbours(self, lane: int, of: Vehicle | None = None) -> tuple[Any, Any]:
-        """(leader, follower) of ``of`` (default: the ego) in ``lane``; pedestrians are left to :meth:`crossings`."""
-        front, rear = self.env.road.neighbour_vehicles(of or self.ego, ("0", "1", lane))
-        return (None if isinstance(front, Pedestrian) else front), rear
+        """(leader, follower) of ``of`` (default: the ego) in ``lane``, drivers changing into it included;
+        pedestrians are left to :meth:`crossings`."""
+        of = of or self.ego
+        front, rear = self.env.road.neighbour_vehicles(of, ("0", "1", lane))
+        front = None if isinstance(front, Pedestrian) else front
+        x = of.position[0]
+        for v in self.env.road.vehicles:
+            if v is of or v is self.ego or getattr(v, "target_lane_index", (0, 0, lane))[2] != lane:
+                continue
+            if v.position[0] >= x and (front is None or v.position[0] < front.position[0]):
+                front = v
+            elif v.position[0] < x and (rear is None or v.position[0] > rear.position[0]):
+                rear = v
+        return front, rear
 
     def lane_accel(self, lane: int, leader: Any = None) -> float:
         """The ego's IDM acceleration in ``lane``: behind its leader and every pedestrian still to cross it
@@ -129,7 +140,9 @@ class IdmMobilDriver:
         lane, y = self.lane(ego), float(ego.position[1])
         self.timer += dt
         settled = self.target == lane and abs(y - LANE_WIDTH * lane) < 1.0
-        if settled and self.timer >= IDMVehicle.LANE_CHANGE_DELAY:
+        if not settled:
+            self.timer = 0.0  # the next decision comes LANE_CHANGE_DELAY after this change ends
+        elif self.timer >= IDMVehicle.LANE_CHANGE_DELAY:
             self.timer = 0.0
             self.origin = lane
             self.target = next((s for s in (lane - 1, lane + 1) if 0 <= s < env.lanes and self.mobil(s)), lane)
