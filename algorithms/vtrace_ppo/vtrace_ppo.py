@@ -31,7 +31,7 @@ import gymnasium as gym
 import ray
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
 from ray.rllib.algorithms.impala.impala import IMPALA, IMPALAConfig
-from ray.rllib.connectors.env_to_module import FlattenObservations
+from ray.rllib.connectors.env_to_module import EnvToModulePipeline, FlattenObservations
 from ray.rllib.core import (
     COMPONENT_ENV_TO_MODULE_CONNECTOR,
     COMPONENT_LEARNER,
@@ -58,6 +58,7 @@ from algorithms.sampling.batched_connectors import (
     BatchedActionsToEnv,
     BatchedObservations,
 )
+from algorithms.sampling.connector_pipeline import NamedMergeEnvToModulePipeline
 from algorithms.sampling.env_runner import VectorEnvRunner
 from algorithms.sampling.observation_filter import BatchMeanStdFilter
 from algorithms.transport import connector_state
@@ -151,6 +152,8 @@ class VTracePPOConfig(IMPALAConfig):
         obs_space = pipeline.input_observation_space
         if not (isinstance(obs_space, gym.spaces.Box) and len(obs_space.shape) == 1):
             pipeline.prepend(FlattenObservations())  # Dict/Tuple, N-D Box, Discrete: one flat vector
+        if type(pipeline) is EnvToModulePipeline:  # states merged by connector name (see the class)
+            pipeline.__class__ = NamedMergeEnvToModulePipeline
         return pipeline
 
     @override(AlgorithmConfig)

@@ -55,13 +55,27 @@ def _stop_actor(actor: subprocess.Popen) -> str:
     return actor.communicate(timeout=60)[0]
 
 
-def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
+def _pushed(out: str) -> int:
+    """The env steps an actor's last line says it pushed (``external actor: done, N env steps pushed``)."""
+    line = [ln for ln in out.splitlines() if ln.startswith("external actor: done")][-1]
+    return int(line.split(",")[1].split()[0].replace(",", ""))
+
+
+def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local, tmp_path):
+    """Two external actors feed the learner through Redis beside the run's own runners: one acts with the
+    weights it pulls from Redis, one with a ``drover export --stochastic`` file (``--policy``, behaviour
+    log-probabilities from the graph); a malformed message is rejected; training improves the policy
+    with finite figures (with the observation filter, whose statistics travel as plain arrays)."""
+    import math
+
+    from app.policy.export import export_policy
+    from app.train import save_checkpoint
+
     with RedisServer() as server:
         experiment = Experiment(
             env="CartPole-v1",
             seed=0,
             sample_queue=server.url,
-            # with the observation filter, whose statistics travel in the weights message as plain arrays
             overrides={
                 "model": {"actor_hiddens": [32], "critic_hiddens": [32]},
                 "training": {"normalize_observations": True},
@@ -70,10 +84,15 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
         # Ray is already up (ray_local): its workers cannot get $REDIS_PASSWORD any more, so the config
         # keeps the URL's password here (drover train moves it into the workers' environment instead).
         algo = experiment.build_config().training(sample_queue=server.url).build_algo()
-        actor = None
+        actors: list[subprocess.Popen] = []
+        outs: list[str] = []
         try:
             first = algo.train()  # publishes the first weights
-            actor = _start_actor(server.url)
+            checkpoint = Path(save_checkpoint(algo, experiment, tmp_path / "checkpoints" / "final"))
+            policy = tmp_path / "policy.onnx"
+            spec = export_policy(checkpoint, "onnx", policy, deterministic=False)
+            assert not spec["deterministic"] and spec["env"] == "CartPole-v1"
+            actors = [_start_actor(server.url), _start_actor(server.url, "--policy", str(policy))]
             raw = redis.Redis.from_url(server.url)
             raw.rpush("drover:trajectories", b"\x93garbage")  # a malformed message arrives too
             raw.rpush("drover:trajectory_steps", 1)
@@ -81,12 +100,12 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
             queue = results[-1]["sample_queue"]
             published = int(raw.hget("drover:weights", "version"))
         finally:
-            if actor is not None:
-                out = _stop_actor(actor)
+            outs = [_stop_actor(actor) for actor in actors]
             algo.stop()
-    assert actor.returncode == 0, out[-3000:]
-    assert "external actor: done" in out
-    assert queue["num_env_steps_received_external"] > 0, out[-2000:]
+    for actor, out in zip(actors, outs, strict=True):
+        assert actor.returncode == 0 and "external actor: done" in out, out[-3000:]
+        assert _pushed(out) > 0, out[-2000:]  # each actor's trajectories went in
+    assert queue["num_env_steps_received_external"] > 0
     assert queue["num_messages_rejected"] == 1
     assert queue["num_env_steps_received"] > queue["num_env_steps_received_external"]  # runners' samples too
     learner = results[-1]["learners"]
@@ -96,49 +115,6 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local):
     assert published >= 5  # the weights the external actor pulls keep moving
     returns = [r["env_runners"].get("episode_return_mean", 0) for r in results]
     assert max(returns) > 40, returns  # training on what came through Redis improves the policy (random ≈ 22)
-
-
-def test_learner_trains_on_samples_of_an_exported_stochastic_policy(ray_local, tmp_path):
-    """``--policy FILE.onnx``: the external actor acts with a ``drover export --stochastic`` file and the
-    learner trains on its trajectories (behaviour log-probabilities from the graph) with finite figures."""
-    import math
-
-    from app.policy.export import export_policy
-    from app.train import save_checkpoint
-
-    tiny = {"model": {"actor_hiddens": [32], "critic_hiddens": [32]}}
-    source = Experiment(env="CartPole-v1", seed=1, num_envs_per_runner=4, overrides=tiny)
-    algo = source.build_config().build_algo()
-    try:
-        algo.train()
-        checkpoint = Path(save_checkpoint(algo, source, tmp_path / "checkpoints" / "final"))
-    finally:
-        algo.stop()
-    policy = tmp_path / "policy.onnx"
-    spec = export_policy(checkpoint, "onnx", policy, deterministic=False)
-    assert not spec["deterministic"] and spec["env"] == "CartPole-v1"
-
-    with RedisServer() as server:
-        experiment = Experiment(env="CartPole-v1", seed=0, sample_queue=server.url, overrides=tiny)
-        # Ray is already up (ray_local): its workers cannot get $REDIS_PASSWORD any more, so the config
-        # keeps the URL's password here (drover train moves it into the workers' environment instead).
-        algo = experiment.build_config().training(sample_queue=server.url).build_algo()
-        actor = None
-        try:
-            first = algo.train()  # publishes the first weights (the actor waits for them: the run's spec)
-            actor = _start_actor(server.url, "--policy", str(policy))
-            results = _train_until_external_steps(algo, 20)
-            queue = results[-1]["sample_queue"]
-        finally:
-            if actor is not None:
-                out = _stop_actor(actor)
-            algo.stop()
-    assert actor.returncode == 0, out[-3000:]
-    assert "external actor: done" in out
-    assert queue["num_env_steps_received_external"] > 0, out[-2000:]
-    assert queue["num_messages_rejected"] == 0
-    updates = results[-1]["learners"]["__all_modules__"]["num_learner_updates"]
-    assert updates > first.get("learners", {}).get("__all_modules__", {}).get("num_learner_updates", 0)
     stats = [
         r["learners"]["default_policy"]
         for r in results
@@ -148,7 +124,7 @@ def test_learner_trains_on_samples_of_an_exported_stochastic_policy(ray_local, t
     for key in ("rho_mean", "policy_loss", "vf_loss", "entropy"):
         values = [float(s[key]) for s in stats]
         assert all(math.isfinite(v) for v in values), (key, values)
-    # KL(μ ‖ π) against a policy exported from another run grows as π sharpens and can reach inf once a
+    # KL(μ ‖ π) against the exported (older) policy grows as π sharpens and can reach inf once a
     # probability underflows in RLlib's Categorical KL (a diagnostic here: use_kl_loss is off); never NaN.
     assert all(float(s["mean_kl"]) >= 0 for s in stats), [s["mean_kl"] for s in stats]
     assert all(float(s["rho_mean"]) > 0 for s in stats)
