@@ -26,6 +26,7 @@ from app.evaluate import HELD_OUT_SEED, evaluate  # noqa: E402
 from app.experiment import EXPERIMENT_FILE  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "driving_table.json"
+TRAINING_FILE = "training_result.json"  # a shipped checkpoint's copy of its run's result.json (models/)
 
 
 def _named(text: str) -> tuple[str, Path]:
@@ -49,7 +50,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.checkpoint:
         env_config = json.loads((args.checkpoint[0][1] / EXPERIMENT_FILE).read_text())["env_config"]
     drivers: list[tuple[str, Path | None]] = [("IDM/MOBIL", None), *args.checkpoint]
-    reports, seconds = {}, {}
+    reports, seconds, training = {}, {}, {}
     for name, checkpoint in drivers:
         start = time.perf_counter()
         if checkpoint is None:
@@ -58,6 +59,13 @@ def main(argv: list[str] | None = None) -> int:
             report = evaluate(checkpoint, args.episodes, deterministic=True, seed=args.seed, env_overrides=env_config)
         seconds[name] = time.perf_counter() - start
         reports[name] = {k: v for k, v in report.items() if k != "per_episode"}
+        if checkpoint is not None:
+            run = checkpoint / TRAINING_FILE
+            if not run.is_file():
+                run = checkpoint.parent.parent / "result.json"  # runs/NAME/checkpoints/final
+            if run.is_file():
+                result = json.loads(run.read_text())
+                training[name] = {k: result.get(k) for k in ("env_steps", "wall_s", "episode_return_mean")}
         print(f"{name}: {args.episodes} episodes in {seconds[name]:.0f} s", flush=True)
     table = driving_figures.markdown_table(reports)
     print(table)
@@ -71,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
                 "reports": reports,
                 "table": table,
                 "wall_s": seconds,
+                "training": training,
                 "machine": {"python": platform.python_version()},
             },
             indent=1,

@@ -207,6 +207,11 @@ def driving_table() -> str:
         f"`bench/results/driving_table.json`: {data['episodes']} episodes per driver from seed "
         f"{data['first_seed']:,}; env settings: {config}; evaluation wall time: {walls}."
     )
+    for name, run in data.get("training", {}).items():
+        lines.append(
+            f"{name} was trained for {_int(run['env_steps'])} env steps in {_int(run['wall_s'])} s "
+            f"(`drover train`, training return {run['episode_return_mean']:.0f} at the end)."
+        )
     return "\n".join(lines)
 
 

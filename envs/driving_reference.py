@@ -7,7 +7,8 @@ traffic does: every acceleration of IDM is scaled by the friction μ.
 
 - Longitudinal, IDM (Treiber et al. 2000), highway-env's ``IDMVehicle.acceleration``:
   ``a = a_max [1 − (v / v₀)^δ − (s*(v, Δv) / s)²]``, ``s* = s₀ + v T + v Δv / (2 √(a_max b))``, with
-  ``v₀`` the speed limit; while changing lanes the smaller of the current and target lanes' accelerations.
+  ``v₀`` the speed limit, in the lane being steered to; while still beside the lane being left, also
+  at most what keeps the ego 1 m behind that lane's leader (so it can pull out of a queue).
 - Lateral, MOBIL (Kesting et al. 2007), once per ``LANE_CHANGE_DELAY``: change to a side lane when
   ``ã_c − a_c + p (ã_n − a_n + ã_o − a_o) > Δa_th`` and the new follower's ``ã_n ≥ −b_safe``
   (c: the ego, n / o: the new / old followers, ``~``: after the change). The turn signal is set
@@ -136,7 +137,7 @@ class IdmMobilDriver:
     # --- acting --------------------------------------------------------------------------------
     def act(self) -> Any:
         env, ego, dt = self.env, self.ego, self.env.dt
-        env.road._index_lanes()  # neighbour lists for the current positions
+        env.road.index_lanes()  # neighbour lists for the current positions (the env rebuilds them in its step)
         lane, y = self.lane(ego), float(ego.position[1])
         self.timer += dt
         settled = self.target == lane and abs(y - LANE_WIDTH * lane) < 1.0

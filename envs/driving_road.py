@@ -55,7 +55,7 @@ class StraightRoad(Road):
     ego: Vehicle | None = None
 
     def act(self) -> None:
-        self._index_lanes()
+        self.index_lanes()
         for vehicle in self.vehicles:
             vehicle.act()
 
@@ -74,7 +74,8 @@ class StraightRoad(Road):
         for i in near:
             ego.handle_collisions(others[i], dt)
 
-    def _index_lanes(self) -> None:
+    def index_lanes(self) -> None:
+        """Rebuild the per-lane lists, sorted by x, that :meth:`neighbour_vehicles` bisects."""
         lanes = len(self.network.graph["0"]["1"])
         objs = [o for o in self.vehicles + self.objects if not isinstance(o, Landmark)]
         ys = np.array([o.position[1] for o in objs])
