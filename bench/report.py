@@ -215,6 +215,32 @@ def driving_table() -> str:
     return "\n".join(lines)
 
 
+def soak_table() -> str:
+    data = _results("soak.json")
+    lines = [
+        "| process | RSS after warm-up (MB) | RSS at the end (MB) | growth |",
+        "| --- | ---: | ---: | ---: |",
+    ]
+    for kind, g in sorted(data["rss_growth"].items()):
+        if g is not None:
+            lines.append(f"| {kind} | {g['after_warm_up_mb']:.0f} | {g['end_mb']:.0f} | {100 * g['growth']:+.1f} % |")
+    kills = data["kills"]
+    lines += [
+        "",
+        f"`bench/results/soak.json` (`python bench/soak.py`, plot `soak.png`): {data['minutes']:g} minutes of "
+        f"`drover train` on a flaky CartPole (`step()` raises with p = {data['raise_p']:g}, a NaN observation "
+        f"entry with p = {data['nan_p']:g}), the env runner killed every {data['kill_every_s']:g} s: "
+        f"{len(kills)} kills, {data['env_runner_restarts']} restarts counted, {_int(data['env_steps'])} env "
+        f"steps, {_int(data['env_step_failures'])} env-step failures (sub-env restarted), "
+        f"{_int(data['non_finite_env_steps'])} non-finite steps repaired, {data['skipped_updates']} updates "
+        f"skipped; return {data['final_episode_return_mean']:.0f} at the end (best "
+        f"{data['best_episode_return_mean']:.0f}); exit code {data['exit_code']}. Growth: the mean RSS over "
+        "the last tenth of the run against the tenth after warm-up (the first fifth); a kind's RSS sums "
+        "its processes.",
+    ]
+    return "\n".join(lines)
+
+
 # (file under docs/, region name) → the generator of its content.
 REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("algorithm.md", "settings-table"): settings_table,
@@ -225,6 +251,7 @@ REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("benchmarks.md", "serve-latency"): serve_latency_table,
     ("benchmarks.md", "driving-table"): driving_table,
     ("benchmarks.md", "drills"): drills_table,
+    ("benchmarks.md", "soak"): soak_table,
 }
 
 

@@ -36,8 +36,12 @@ def import_env_modules(modules: tuple[str, ...] | list[str]) -> None:
 
 
 def gym_id(spec: str) -> str:
-    """The gymnasium id of an env spec: ``module:attr`` → ``module/attr``, any other id unchanged."""
-    return spec.replace(":", "/", 1) if ":" in spec else spec
+    """The gymnasium id of an env spec: ``pkg.module:attr`` → ``pkg-module/attr`` (gymnasium's namespace
+    takes no dots; no Python module name has a dash, so the mapping is one-to-one), any other id unchanged."""
+    if ":" not in spec:
+        return spec
+    module, attr = spec.split(":", 1)
+    return f"{module.replace('.', '-')}/{attr}"
 
 
 def make(spec: str, **kwargs: Any) -> gym.Env:

@@ -26,3 +26,8 @@ class FlakyCartPole(gym.Wrapper):
         if self.rng.random() < self.inf_reward:
             reward = float("inf")
         return obs, reward, terminated, truncated, info
+
+
+def make(env_config: dict) -> FlakyCartPole:
+    """The creator ``drover train --env tests.algorithms.flaky_env:make`` calls (``bench/soak.py``)."""
+    return FlakyCartPole(dict(env_config))

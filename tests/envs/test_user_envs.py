@@ -77,3 +77,12 @@ def test_module_class_and_creator_and_env_module(robot_package):
         ensure_registered("robot_envs:Nope")
     with pytest.raises(ValueError, match="--env-module 'no_such_pkg'"):
         ensure_registered("CartPole-v1", ["no_such_pkg"])
+
+
+def test_a_dotted_module_path_is_a_valid_gymnasium_id():
+    """``pkg.module:attr`` (gymnasium's namespace takes no dots: it used to raise 'Malformed environment ID')."""
+    try:
+        env = make_registered("tests.algorithms.flaky_env:make", (), {"raise": 0.0})
+        assert env.reset(seed=0)[0].shape == (4,)
+    finally:
+        gym.registry.pop("tests-algorithms-flaky_env/make", None)
