@@ -343,7 +343,7 @@ class VTracePPO(IMPALA):
         """RLlib's state plus ``RNG_STATE``: the driver's and every remote runner's random state (by
         runner index), so that a resumed run does not replay the random streams of its start."""
         state = super().get_state(components, not_components=not_components, **kwargs)
-        if self._check_component(RNG_STATE, components, not_components):
+        if _asked_for(RNG_STATE, components, not_components):
             runners: dict[int, Any] = {}
             group = self.env_runner_group
             if group is not None and group.num_remote_env_runners() > 0:
@@ -392,6 +392,15 @@ class VTracePPO(IMPALA):
         if server is not None:
             ray.get(server.push.remote(state))
         group.foreach_env_runner(lambda runner, s=state: runner.set_state(s), local_env_runner=False)
+
+
+def _asked_for(name: str, components: Any, not_components: Any) -> bool:
+    """Whether a ``get_state(components, not_components=...)`` call wants the top-level state ``name``."""
+
+    def names(c: Any) -> set[str]:
+        return {c} if isinstance(c, str) else set(c or ())
+
+    return (components is None or name in names(components)) and name not in names(not_components)
 
 
 def _runner_rng_state(runner: Any) -> tuple[int, Any]:
