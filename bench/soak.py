@@ -45,7 +45,8 @@ def _kind(proc: psutil.Process, driver_pid: int) -> str:
     for name in ("VectorEnvRunner", "EnvRunnerStateServer", "gcs_server", "raylet", "DashboardAgent", "IDLE"):
         if name in title:
             return name
-    return proc.name()
+    scripts = [Path(part).name for part in title.split() if part.endswith(".py")]  # Ray's helper processes
+    return f"{proc.name()} {scripts[0]}" if scripts else proc.name()
 
 
 def _rss(driver: psutil.Process) -> dict[str, float]:
