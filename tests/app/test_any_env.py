@@ -59,18 +59,6 @@ def test_train_then_evaluate_what_users_bring(outside_package, tmp_path, monkeyp
     # evaluate (no Ray) in this process, the package importable as it is for the run
     monkeypatch.syspath_prepend(str(outside_package))
     evaluation = tmp_path / "evaluation.json"
-    assert (
-        main(
-            [
-                "evaluate",
-                "--checkpoint",
-                str(out / "checkpoints" / "final"),
-                "--episodes",
-                "1",
-                "--output",
-                str(evaluation),
-            ]
-        )
-        == 0
-    )
+    args = ["evaluate", "--checkpoint", str(out / "checkpoints" / "final"), "--episodes", "1"]
+    assert main([*args, "--output", str(evaluation)]) == 0
     assert json.loads(evaluation.read_text())["episodes"] == 1
