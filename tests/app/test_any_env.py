@@ -13,7 +13,6 @@ from pathlib import Path
 
 import pytest
 
-from app.cli import main
 from tests.app.test_cli import _drover as drover
 from tests.envs.test_user_envs import PACKAGE
 
@@ -48,7 +47,7 @@ def outside_package(tmp_path_factory) -> Path:
         (["--env", "highway-fast-v0", "--num-envs-per-runner", "2"], 200),
     ],
 )
-def test_train_then_evaluate_what_users_bring(outside_package, tmp_path, monkeypatch, env_args, steps):
+def test_train_then_evaluate_what_users_bring(outside_package, tmp_path, env_args, steps):
     out = tmp_path / "run"
     run = _drover(
         ["train", *env_args, "--stop-timesteps", str(steps), "--output", str(out), "--set", *TINY], outside_package
@@ -56,9 +55,8 @@ def test_train_then_evaluate_what_users_bring(outside_package, tmp_path, monkeyp
     assert run.returncode == 0, run.stdout[-3000:]
     result = json.loads((out / "result.json").read_text())
     assert result["env_steps"] >= steps and result["config"]["preset"] == "default"
-    # evaluate (no Ray) in this process, the package importable as it is for the run
-    monkeypatch.syspath_prepend(str(outside_package))
-    evaluation = tmp_path / "evaluation.json"
-    args = ["evaluate", "--checkpoint", str(out / "checkpoints" / "final"), "--episodes", "1"]
-    assert main([*args, "--output", str(evaluation)]) == 0
-    assert json.loads(evaluation.read_text())["episodes"] == 1
+    evaluation = _drover(
+        ["evaluate", "--checkpoint", str(out / "checkpoints" / "final"), "--episodes", "1"], outside_package
+    )
+    assert evaluation.returncode == 0, evaluation.stdout[-3000:]
+    assert json.loads((out / "checkpoints" / "evaluation.json").read_text())["episodes"] == 1

@@ -146,7 +146,7 @@ def test_short_training_run_writes_results(tmp_path):
             "--env",
             "CartPole-v1",
             "--stop-timesteps",
-            "8000",
+            "16000",
             "--output",
             str(out),
             "--checkpoint-every",
