@@ -62,6 +62,7 @@ def _tune(args: list[str]) -> subprocess.Popen:
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
+        errors="replace",  # an interrupted run can cut a multi-byte character of Tune's table
         start_new_session=True,
     )
 
