@@ -6,7 +6,8 @@ lane count, traffic density (``round(density · 3 · lanes)`` other drivers), ea
 aggressiveness α ∈ [0, 1] (IDM time headway 2.0 − 1.2α s, gap 10 − 3α m, comfort acceleration
 (2 + 2α) μ m/s², MOBIL politeness 0.5 (1 − α)), speed limit, road friction μ (scales everyone's
 achievable acceleration and braking, and the ego's lateral grip), lidar noise, stalled vehicles
-and pedestrians crossing at walking speed. Drivers left 80 m behind reappear 250–350 m ahead.
+(placed beyond the ego's braking distance from its start speed on that road, plus 30 m, so braking alone
+can always avoid one) and pedestrians crossing at walking speed. Drivers left 80 m behind reappear 250–350 m ahead.
 
 Observation (``gymnasium.spaces.Dict``; all float32):
 - ``lidar`` ``[beams, 2]``: per beam (beam 0 straight ahead, counter-clockwise) the distance to the
@@ -26,10 +27,18 @@ turn_signal=Discrete(3))`` with turn_signal 0 = left, 1 = none, 2 = right (+y is
 
 Reward: ``Σ_k w_k · term_k`` over ``reward_weights``, each weighted term in ``info["reward_terms"]``:
 ``progress`` Δx ÷ (speed limit · dt) (≈ 1 per step at the limit), ``arrival`` 1 on reaching the
-destination, ``collision`` −1 (terminal), ``offroad`` −1 per step off the road, ``speeding``
-−max(0, v ÷ limit − 1), ``unsignalled_lane_change`` −1 per lane change without the matching signal
-(only with ``discrete_controls``), and the unstable-manoeuvre costs ``jerk`` −(ȧ ÷ 10 m/s³)²,
+destination, ``collision`` −1 (terminal), ``road_departure`` −1 on leaving the road by more than 2 m
+(terminal: into the barrier), ``offroad`` −1 per step off the road, ``headway``
+−max(0, 1 − h ÷ 1 s) with h the time headway (bumper-to-bumper gap ÷ own speed, at least 1 m/s) to the
+leader in the ego's lane (car, stalled car or pedestrian), ``speeding`` −max(0, v ÷ limit − 1),
+``unsignalled_lane_change`` −1 per lane change without the matching signal (only with
+``discrete_controls``), and the unstable-manoeuvre costs ``jerk`` −(ȧ ÷ 10 m/s³)²,
 ``steering_rate`` −(δ̇ ÷ 0.5 rad/s)², ``lateral_accel`` −(a_lat ÷ g)².
+
+Weights: a crash (collision or road departure) costs 200, of the order of a whole episode's progress
+(800 m at the limit is 230–400 steps of ≈ 1): with 20 (the first weighting) racing and crashing late
+scored like driving carefully, and a trained agent collided in 46 % of held-out episodes. The headway
+cost is the dense part of the same signal, paid while closing in rather than once at impact.
 
 Speed/fidelity trade-off: one highway-env physics step per action at ``policy_frequency`` = 10 Hz
 (stock highway-env integrates at 15 Hz with 1–5 Hz decisions); at 35 m/s a car moves 3.5 m per
@@ -58,8 +67,10 @@ GRAVITY = 9.81
 DEFAULT_REWARD_WEIGHTS: dict[str, float] = {
     "progress": 1.0,
     "arrival": 10.0,
-    "collision": 20.0,
+    "collision": 200.0,
+    "road_departure": 200.0,
     "offroad": 2.0,
+    "headway": 1.0,
     "speeding": 2.0,  # > progress's 1.0: above the limit each m/s costs more than it earns
     "unsignalled_lane_change": 0.5,
     "jerk": 0.02,
@@ -198,8 +209,10 @@ class DrivingEnv(AbstractEnv):
         n_traffic = round(self.density * 3 * self.lanes)
         for _ in range(n_traffic):
             self._spawn_driver(ego.position[0] - 60.0, ego.position[0] + 250.0)
+        braking_m = speed**2 / (2.0 * self.friction * cfg["max_braking"])
         for _ in range(self._draw("stalled_vehicles")):
-            x = ego.position[0] + float(self.np_random.uniform(60.0, cfg["destination_m"]))
+            nearest = min(max(60.0, braking_m + 30.0), cfg["destination_m"])
+            x = ego.position[0] + float(self.np_random.uniform(nearest, cfg["destination_m"]))
             lane_k = int(self.np_random.integers(self.lanes))
             self.road.objects.append(StalledVehicle(self.road, np.array([x, LANE_WIDTH * lane_k]), 0.0, 0.0))
         for _ in range(self._draw("pedestrians")):
@@ -346,6 +359,21 @@ class DrivingEnv(AbstractEnv):
             if driver is not self.vehicle and driver.position[0] < ego_x - 80.0:
                 self._spawn_driver(ego_x + 250.0, ego_x + 350.0, driver)
 
+    def _time_headway(self, lane: int) -> float:
+        """Bumper-to-bumper gap to the leader in ``lane`` ÷ the ego's speed (at least 1 m/s); inf if none."""
+        ego = self.vehicle
+        x, y = float(ego.position[0]), LANE_WIDTH * lane
+        ahead = [
+            o
+            for o in self.road.vehicles + self.road.objects
+            if o is not ego and o.position[0] > x and abs(o.position[1] - y) <= LANE_WIDTH / 2 + 1.0
+        ]
+        if not ahead:
+            return float("inf")
+        front = min(ahead, key=lambda o: o.position[0])
+        gap = float(front.position[0]) - x - (ego.LENGTH + front.LENGTH) / 2.0
+        return max(gap, 0.0) / max(float(ego.speed), 1.0)
+
     def _off_road_by(self) -> float:
         y = self.vehicle.position[1]
         return max(self.road_edges[0] - y, y - self.road_edges[1], 0.0)
@@ -361,7 +389,9 @@ class DrivingEnv(AbstractEnv):
             "progress": (float(ego.position[0]) - x_before) / (self.speed_limit * dt),
             "arrival": float(float(ego.position[0]) - self.start_x >= self.cfg["destination_m"]),
             "collision": -float(ego.crashed),
+            "road_departure": -float(self._off_road_by() > 2.0),
             "offroad": -float(self._off_road_by() > 0.0),
+            "headway": -max(0.0, 1.0 - self._time_headway(lane) / 1.0),
             "speeding": -max(0.0, ego.speed / self.speed_limit - 1.0),
             "unsignalled_lane_change": -float(unsignalled),
             "jerk": -((((accel - self.last_accel) / dt) / 10.0) ** 2),

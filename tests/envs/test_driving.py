@@ -120,6 +120,30 @@ def test_leaving_the_road_is_penalised_then_terminal():
         if terminated:
             break
     assert penalised and terminated and not info["crashed"]
+    assert info["reward_terms"]["road_departure"] == -DEFAULT_REWARD_WEIGHTS["road_departure"]
+
+
+def test_headway_costs_closing_in_on_the_leader_and_nothing_on_an_empty_lane():
+    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, lanes_count=2, speed_limit=30.0)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0]))
+    assert info["reward_terms"]["headway"] == 0.0
+    ego = env.vehicle
+    env.road.objects.append(StalledVehicle(env.road, ego.position + np.array([15.0, 0.0]), 0.0, 0.0))
+    _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0]))
+    gap = env.road.objects[-1].position[0] - ego.position[0] - ego.LENGTH  # both 5 m long
+    expected = -max(0.0, 1.0 - gap / ego.speed) * DEFAULT_REWARD_WEIGHTS["headway"]
+    assert expected < -0.1 and info["reward_terms"]["headway"] == pytest.approx(expected)
+
+
+def test_stalled_vehicles_start_beyond_the_braking_distance():
+    for seed in range(30):
+        env = DrivingEnv(stalled_vehicles=2, friction=(0.5, 0.6), speed_limit=35.0)
+        env.reset(seed=seed)
+        ego = env.vehicle
+        braking = ego.speed**2 / (2 * env.friction * env.cfg["max_braking"])
+        for car in (o for o in env.road.objects if isinstance(o, StalledVehicle)):
+            assert car.position[0] - ego.position[0] >= braking + 30.0
 
 
 def test_arrival_terminates():
