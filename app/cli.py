@@ -31,6 +31,8 @@ TUNE_EXAMPLES = """examples:
   drover tune --env CartPole-v1 --num-samples 8 --search lr=loguniform:1e-4:1e-3 entropy_coeff=choice:0,0.01
   drover tune --env Spider-v0 --scheduler pbt --num-samples 4 --max-concurrent 2 --search lr=loguniform:3e-5:3e-4
   drover tune --env CartPole-v1 --output runs/tune --resume   # continue an interrupted search
+  drover tune --env Driving-v0 --scheduler fifo --num-samples 1 \\
+      --search 'env.reward_weights=grid:[{"collision": 50}, {"collision": 800}]'   # every weighting once
 """
 
 EVALUATE_EXAMPLES = """examples:

@@ -21,6 +21,7 @@ import gymnasium as gym
 import envs
 from algorithms import VTracePPOConfig
 from algorithms.transport.redis_queue import PASSWORD_ENV, split_password
+from algorithms.vtrace_ppo.encoders import observation_layout
 from app.placement import placement_settings
 from app.presets import PRESETS, apply_layer, get_preset
 from envs.user_envs import make as make_user_env
@@ -98,7 +99,11 @@ class Experiment:
             placement = placement_settings(self.placement, self.num_learners)
         except ValueError as err:
             raise UsageError(str(err)) from None
-        check_env_config(self.env, spec["env_config"], tuple(self.env_modules))
+        observation_space = check_env_config(self.env, spec["env_config"], tuple(self.env_modules))
+        model = dict(spec["model"])
+        if model.get("observation_layout") is None:  # where the images lie in the flat observation, if any
+            normalized = bool(spec["training"].get("normalize_observations", False))
+            model["observation_layout"] = observation_layout(observation_space, normalized)
         config = VTracePPOConfig().environment(self.env, env_config=spec["env_config"])
         try:
             config = config.env_runners(**spec["env_runners"], **placement["env_runners"])
@@ -118,7 +123,7 @@ class Experiment:
         learners = {"num_learners": self.num_learners, **placement["learners"], **spec.get("learners", {})}
         check_gpus(learners)
         try:
-            config = config.rl_module(model_config=spec["model"]).learners(**learners)
+            config = config.rl_module(model_config=model).learners(**learners)
         except TypeError as err:
             raise UsageError(f"--set learners.*: {_unexpected(err)}") from None
         if self.seed is not None:
@@ -150,16 +155,20 @@ def _unexpected(err: TypeError) -> str:
     return text.split("argument", 1)[-1].strip() if "unexpected keyword" in text else text
 
 
-def check_env_config(env: str, env_config: dict[str, Any], env_modules: tuple[str, ...] = ()) -> None:
-    """Build the env once with ``env_config`` so that bad keys fail before Ray starts."""
+def check_env_config(env: str, env_config: dict[str, Any], env_modules: tuple[str, ...] = ()) -> gym.Space:
+    """Build the env once with ``env_config`` so that bad keys fail before Ray starts; its observation space."""
     try:
         if env in envs.ENTRY_POINTS:
-            envs.make_env(env, env_config).close()
+            instance = envs.make_env(env, env_config)
         else:
             register_user_env(env, env_modules)
-            make_user_env(env, **env_config).close()
+            instance = make_user_env(env, **env_config)
     except (ValueError, TypeError) as err:
         raise UsageError(str(err).strip().splitlines()[0]) from None
+    try:
+        return instance.observation_space
+    finally:
+        instance.close()
 
 
 @functools.lru_cache(maxsize=16)

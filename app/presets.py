@@ -5,9 +5,10 @@ A preset holds ``env_config`` (passed to the env), ``env_runners`` and ``trainin
 ``stop_timesteps`` (the default budget). Pick one with ``--preset NAME``; ``default`` is used otherwise.
 
 An env without presets (any gymnasium id or ``module:Class`` a user brings) starts from the defaults of
-its space kind (:data:`KIND_DEFAULTS`): ``discrete`` (a Discrete action space) or ``continuous`` (a Box
-action space, or a Dict/Tuple of Box and Discrete). Settings then resolve in layers: kind default or
-named preset → ``--config FILE.yaml`` (the same keys as a preset) → ``--set``.
+its space kind (:data:`KIND_DEFAULTS`): ``discrete`` (Discrete or MultiDiscrete actions) or ``continuous`` (a Box
+action space, or a Dict/Tuple of Box and Discrete); with images in the observation
+(``algorithms.vtrace_ppo.encoders.image_shape``) the :data:`IMAGE_LAYER` goes on top. Settings then
+resolve in layers: kind default or named preset → ``--config FILE.yaml`` (the same keys as a preset) → ``--set``.
 """
 
 from __future__ import annotations
@@ -87,6 +88,12 @@ PRESETS: dict[str, dict[str, Preset]] = {
 PRESETS["Spider-v0"]["default"]["env_runners"]["max_requests_in_flight_per_env_runner"] = 2
 PRESETS["Driving-v0"]["discrete-controls"] = copy.deepcopy(PRESETS["Driving-v0"]["default"])
 PRESETS["Driving-v0"]["discrete-controls"]["env_config"]["discrete_controls"] = True
+# Camera + ego alone (no lidar): the 4 × 64 × 64 top-down stack through the Nature CNN; pixels are in
+# [0, 1] and ego's entries within a few units, so no observation filter (16k per-pixel statistics).
+PRESETS["Driving-v0"]["camera"] = copy.deepcopy(PRESETS["Driving-v0"]["default"])
+PRESETS["Driving-v0"]["camera"]["env_config"].update({"camera": True, "lidar": False})
+PRESETS["Driving-v0"]["camera"]["training"]["normalize_observations"] = False
+PRESETS["Driving-v0"]["camera"]["model"] = {"actor_hiddens": [256], "critic_hiddens": [256]}
 
 
 SECTIONS = ("env_config", "env_runners", "training", "model", "learners")
@@ -95,6 +102,14 @@ SECTIONS = ("env_config", "env_runners", "training", "model", "learners")
 KIND_DEFAULTS: dict[str, Preset] = {
     "discrete": {**copy.deepcopy(PRESETS["CartPole-v1"]["default"]), "stop_timesteps": 1_000_000},
     "continuous": _control_preset({}, lr=3e-4, gamma=0.99, stop_timesteps=1_000_000, num_envs=8),
+}
+
+# On top of the kind's defaults when the observation holds images: pixels enter the CNN scaled to [0, 1]
+# (uint8 ÷ 255) rather than standardised per pixel by the observation filter, and the MLP after the
+# encoder is one 256-unit layer (the Nature-CNN's 512 features already are the torso).
+IMAGE_LAYER: Preset = {
+    "training": {"normalize_observations": False},
+    "model": {"actor_hiddens": [256], "critic_hiddens": [256]},
 }
 
 
@@ -110,15 +125,31 @@ def space_kind(observation_space: Any, action_space: Any) -> str:
         return [space]
 
     for leaf in leaves(observation_space):
-        if isinstance(leaf, gym.spaces.Box) and leaf.dtype == "uint8" and len(leaf.shape) in (2, 3):
-            raise ValueError(f"observation space {leaf}: images need a CNN encoder, which Drover does not have yet")
-        if not isinstance(leaf, (gym.spaces.Box, gym.spaces.Discrete, gym.spaces.MultiBinary)):
-            raise ValueError(f"observation space {leaf}; allowed: Box, Discrete, MultiBinary, or Dict/Tuple of those")
+        if not isinstance(
+            leaf, (gym.spaces.Box, gym.spaces.Discrete, gym.spaces.MultiDiscrete, gym.spaces.MultiBinary)
+        ):
+            raise ValueError(
+                f"observation space {leaf}; allowed: Box, Discrete, MultiDiscrete, MultiBinary, or Dict/Tuple of those"
+            )
     actions = leaves(action_space)
+    discrete = (gym.spaces.Discrete, gym.spaces.MultiDiscrete)
     for leaf in actions:
-        if not (isinstance(leaf, gym.spaces.Discrete) or (isinstance(leaf, gym.spaces.Box) and len(leaf.shape) == 1)):
-            raise ValueError(f"action space {leaf}; allowed: Discrete, 1-D Box, or Dict/Tuple of those")
-    return "discrete" if all(isinstance(a, gym.spaces.Discrete) for a in actions) else "continuous"
+        if not (
+            isinstance(leaf, gym.spaces.Discrete)
+            or (isinstance(leaf, gym.spaces.MultiDiscrete) and len(leaf.shape) == 1 and not leaf.start.any())
+            or (isinstance(leaf, gym.spaces.Box) and len(leaf.shape) == 1)
+        ):
+            raise ValueError(
+                f"action space {leaf}; allowed: Discrete, MultiDiscrete (1-D, from 0), 1-D Box, or Dict/Tuple of those"
+            )
+    return "discrete" if all(isinstance(a, discrete) for a in actions) else "continuous"
+
+
+def has_images(observation_space: Any) -> bool:
+    """Whether any leaf of the observation is an image (``encoders.image_shape``)."""
+    from algorithms.vtrace_ppo.encoders import observation_layout
+
+    return observation_layout(observation_space, normalized=False) is not None
 
 
 def get_preset(env: str, name: str = "default", spaces: tuple[Any, Any] | None = None) -> Preset:
@@ -129,7 +160,10 @@ def get_preset(env: str, name: str = "default", spaces: tuple[Any, Any] | None =
             raise ValueError(f"--preset {name!r} for {env}: it has no presets; allowed values: default")
         if spaces is None:
             raise ValueError(f"--env {env!r}: no preset, and its spaces are unknown")
-        return copy.deepcopy(KIND_DEFAULTS[space_kind(*spaces)])
+        preset = copy.deepcopy(KIND_DEFAULTS[space_kind(*spaces)])
+        if has_images(spaces[0]):
+            apply_layer(preset, copy.deepcopy(IMAGE_LAYER), "image defaults")
+        return preset
     if name not in PRESETS[env]:
         raise ValueError(f"--preset {name!r} for {env}; allowed values: {', '.join(PRESETS[env])}")
     return copy.deepcopy(PRESETS[env][name])

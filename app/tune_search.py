@@ -2,12 +2,16 @@
 
 Search terms are ``key=dist:args`` with ``key`` a training setting (``lr``), ``env.KEY`` or
 ``model.KEY`` and ``dist`` one of ``loguniform:LOW:HIGH``, ``uniform:LOW:HIGH``, ``randint:LOW:HIGH``
-(HIGH exclusive) or ``choice:V1,V2,...`` (JSON values). Every term is validated before Ray starts by
-building the config at its bounds (or with each choice). ASHA stops weak trials at rungs measured in
-env steps; PBT copies the best trials' weights and perturbs the searched settings. The experiment is
+(HIGH exclusive), ``choice:V1,V2,...`` (one drawn per trial) or ``grid:V1,V2,...`` (every value, once per
+``--num-samples``); the values are JSON, and ``[V1, V2, ...]`` (a JSON array) holds values with commas
+such as ``env.reward_weights=grid:[{"collision": 50}, {"collision": 800}]``. Every term is validated
+before Ray starts by building the config at its bounds (or with each value). ASHA stops weak trials at
+rungs measured in env steps; PBT copies the best trials' weights and perturbs the searched settings;
+``fifo`` runs every trial to the end. The experiment is
 stored under ``OUTPUT/search`` and ``--resume`` continues it after an interruption (Tune's restore).
-At the end: a results table and ``OUTPUT/best_config.json`` (settings, return, checkpoint path); the
-best checkpoint gets a ``drover_experiment.json`` so ``drover evaluate`` can run it.
+At the end: a results table and ``OUTPUT/best_config.json`` (settings, return, checkpoint path of every
+trial and of the best); every trial's last checkpoint gets a ``drover_experiment.json`` so ``drover
+evaluate`` can run it.
 """
 
 from __future__ import annotations
@@ -26,8 +30,8 @@ from app.metrics import finite_or_none
 
 METRIC = "env_runners/episode_return_mean"
 STEPS = "env_runners/num_env_steps_sampled_lifetime"
-DISTRIBUTIONS = ("loguniform", "uniform", "randint", "choice")
-SCHEDULERS = ("asha", "pbt")
+DISTRIBUTIONS = ("loguniform", "uniform", "randint", "choice", "grid")
+SCHEDULERS = ("asha", "pbt", "fifo")
 EXPERIMENT_NAME = "search"
 
 
@@ -46,7 +50,7 @@ class SearchTerm:
 
     def candidates(self) -> list[Any]:
         """Values that bound the search (validated before Ray starts)."""
-        if self.dist == "choice":
+        if self.dist in ("choice", "grid"):
             return list(self.args)
         low, high = self.args
         return [low, high - 1] if self.dist == "randint" else [low, high]
@@ -56,6 +60,8 @@ class SearchTerm:
 
         if self.dist == "choice":
             return tune.choice(self.args)
+        if self.dist == "grid":
+            return tune.grid_search(self.args)
         return {"loguniform": tune.loguniform, "uniform": tune.uniform, "randint": tune.randint}[self.dist](*self.args)
 
 
@@ -74,8 +80,10 @@ def parse_search(items: list[str]) -> list[SearchTerm]:
         if dot and section not in ("env", "model"):
             raise UsageError(f"--search {item!r}: prefix {section!r}; allowed prefixes: env, model or none")
         section, key = (section, name) if dot else ("training", key)
-        if dist == "choice":
-            args = [_json(v) for v in rest.split(",")]
+        if dist in ("choice", "grid"):
+            args = _values(rest)
+            if not args:
+                raise UsageError(f"--search {item!r}: {dist} needs at least one value")
         else:
             parts = rest.split(":")
             try:
@@ -93,6 +101,18 @@ def parse_search(items: list[str]) -> list[SearchTerm]:
     if len(set(labels)) != len(labels):
         raise UsageError(f"--search: a key appears twice ({', '.join(labels)})")
     return terms
+
+
+def _values(text: str) -> list[Any]:
+    """``V1,V2,...`` (each JSON, or a bare string) or one JSON array ``[V1, V2, ...]``."""
+    if text.lstrip().startswith("["):
+        try:
+            values = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise UsageError(f"--search values {text!r}: not a JSON array ({err.msg})") from None
+        if isinstance(values, list):
+            return values
+    return [_json(v) for v in text.split(",")]
 
 
 def _json(text: str) -> Any:
@@ -137,8 +157,10 @@ def _param_space(experiment: Experiment, terms: list[SearchTerm]) -> tuple[dict[
 
 
 def _scheduler(name: str, stop_timesteps: int, mutations: dict[str, Any]):
-    from ray.tune.schedulers import ASHAScheduler, PopulationBasedTraining
+    from ray.tune.schedulers import ASHAScheduler, FIFOScheduler, PopulationBasedTraining
 
+    if name == "fifo":
+        return FIFOScheduler()
     if name == "asha":
         return ASHAScheduler(
             time_attr=STEPS, max_t=stop_timesteps, grace_period=max(stop_timesteps // 8, 1), reduction_factor=2
@@ -179,6 +201,8 @@ def run_search(
         raise UsageError(f"--scheduler {scheduler!r}; allowed values: {', '.join(SCHEDULERS)}")
     if scheduler == "pbt" and not terms:
         raise UsageError("--scheduler pbt needs at least one --search term to perturb")
+    if scheduler == "pbt" and any(t.dist == "grid" for t in terms):
+        raise UsageError("--scheduler pbt perturbs values, a grid term fixes them; allowed: choice or a range with pbt")
     validate_search(experiment, terms)
     output = output.resolve()
     if resume and not (output / EXPERIMENT_NAME).exists():
@@ -242,6 +266,10 @@ def run_search(
                 "checkpoint": result.checkpoint.path if result.checkpoint else None,
             }
         )
+    for row in rows:  # every trial's last checkpoint can be evaluated, exported or served
+        if row["checkpoint"]:
+            values = {(t.section, t.key): row["params"][t.label] for t in terms}
+            _write_experiment(Path(row["checkpoint"]), with_values(experiment, values))
     print(format_table(rows))
     best = grid.get_best_result(metric=METRIC, mode="max", scope="all") if rows else None
     summary: dict[str, Any] = {"metric": METRIC, "mode": "max", "trials": rows}
@@ -250,10 +278,9 @@ def run_search(
         best_row = next(r for r in rows if r["path"] == best.path)
         checkpoint = best.checkpoint.path if best.checkpoint else None
         if checkpoint:
-            values = {(t.section, t.key): params[t.label] for t in terms}
-            resolved = with_values(experiment, values).resolved()
-            (Path(checkpoint) / EXPERIMENT_FILE).write_text(json.dumps(resolved, indent=2, default=str))
-            record_written(Path(checkpoint))
+            _write_experiment(
+                Path(checkpoint), with_values(experiment, {(t.section, t.key): params[t.label] for t in terms})
+            )
         summary.update(
             {
                 "best_trial": best_row["trial"],
@@ -265,6 +292,12 @@ def run_search(
         )
     (output / "best_config.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
+
+
+def _write_experiment(checkpoint: Path, experiment: Experiment) -> None:
+    """The trial's settings as ``drover train`` writes them, so that ``drover evaluate`` needs no flag."""
+    (checkpoint / EXPERIMENT_FILE).write_text(json.dumps(experiment.resolved(), indent=2, default=str))
+    record_written(checkpoint)
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:

@@ -10,9 +10,9 @@ achievable acceleration and braking, and the ego's lateral grip), lidar noise, s
 can always avoid one) and pedestrians crossing at walking speed. Drivers left 80 m behind reappear 250–350 m ahead.
 
 Observation (``gymnasium.spaces.Dict``; all float32):
-- ``lidar`` ``[beams, 2]``: per beam (beam 0 straight ahead, counter-clockwise) the distance to the
-  first object or road edge ÷ ``lidar_range`` ∈ [0, 1], and the closing speed of the object hit ÷ 50
-  m/s ∈ [−1, 1] (> 0: approaching). Distances carry Gaussian noise of std ``sensor_noise`` (relative).
+- ``lidar`` ``[beams, 2]`` (unless ``lidar=False``): per beam (beam 0 straight ahead, counter-clockwise)
+  the distance to the first object or road edge ÷ ``lidar_range`` ∈ [0, 1], and the closing speed of the
+  object hit ÷ 50 m/s ∈ [−1, 1] (> 0: approaching). Distances carry Gaussian noise of std ``sensor_noise`` (relative).
 - ``ego`` ``[8]`` (``[9]`` with ``discrete_controls``): speed ÷ 40, speed limit ÷ 40, sin and cos of
   the heading relative to the road, lateral offset from the lane centre ÷ 2 m, last steering,
   throttle, brake (∈ [−1, 1] / [0, 1]), and the last turn signal (−1 left, 0 none, +1 right).
@@ -90,6 +90,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "destination_m": 800.0,
     "duration_s": 40.0,
     "policy_frequency": 10,
+    "lidar": True,
     "lidar_beams": 32,
     "lidar_range": 60.0,
     "camera": False,
@@ -139,6 +140,7 @@ class DrivingEnv(AbstractEnv):
             raise ValueError(f"{ENV_NAME}: render_mode {render_mode!r}; allowed values: None, 'rgb_array'")
         self._ranges = {key: _as_range(key, cfg[key]) for key in _RANGES}
         check_choice(ENV_NAME, "camera", cfg["camera"], (True, False))
+        check_choice(ENV_NAME, "lidar", cfg["lidar"], (True, False))
         check_choice(ENV_NAME, "discrete_controls", cfg["discrete_controls"], (True, False))
         check_range(ENV_NAME, "policy_frequency", cfg["policy_frequency"], 1, 100)
         check_range(ENV_NAME, "lidar_beams", cfg["lidar_beams"], 4, 1024)
@@ -159,13 +161,12 @@ class DrivingEnv(AbstractEnv):
             return
         cfg = self.cfg
         ego_size = EGO_SIZE + int(cfg["discrete_controls"])
-        obs = {
-            "lidar": gym.spaces.Box(
+        obs = {"ego": gym.spaces.Box(-5.0, 5.0, (ego_size,), np.float32)}
+        if cfg["lidar"]:
+            obs["lidar"] = gym.spaces.Box(
                 np.tile([0.0, -1.0], (cfg["lidar_beams"], 1)).astype(np.float32),
                 np.ones((cfg["lidar_beams"], 2), np.float32),
-            ),
-            "ego": gym.spaces.Box(-5.0, 5.0, (ego_size,), np.float32),
-        }
+            )
         if cfg["camera"]:
             shape = (cfg["camera_stack"], cfg["camera_size"], cfg["camera_size"])
             obs["camera"] = gym.spaces.Box(0.0, 1.0, shape, np.float32)
@@ -415,22 +416,6 @@ class DrivingEnv(AbstractEnv):
     def _observe(self) -> dict[str, np.ndarray]:
         cfg, ego = self.cfg, self.vehicle
         pos, heading, length, width, vel = self._objects()
-        dist, closing = lidar(
-            ego.position,
-            ego.heading,
-            ego.velocity,
-            pos,
-            heading,
-            length,
-            width,
-            vel,
-            self.road_edges,
-            cfg["lidar_beams"],
-            cfg["lidar_range"],
-        )
-        if self.noise > 0:
-            dist = dist * (1.0 + self.noise * self.np_random.standard_normal(dist.shape))
-        lidar_obs = np.stack([np.clip(dist / cfg["lidar_range"], 0.0, 1.0), np.clip(closing / 50.0, -1.0, 1.0)], 1)
 
         lane = int(np.clip(round(ego.position[1] / LANE_WIDTH), 0, self.lanes - 1))
         ego_obs = [
@@ -443,10 +428,25 @@ class DrivingEnv(AbstractEnv):
         ]
         if cfg["discrete_controls"]:
             ego_obs.append(self.last_signal)
-        obs = {
-            "lidar": lidar_obs.astype(np.float32),
-            "ego": np.clip(np.array(ego_obs), -5.0, 5.0).astype(np.float32),
-        }
+        obs = {"ego": np.clip(np.array(ego_obs), -5.0, 5.0).astype(np.float32)}
+        if cfg["lidar"]:
+            dist, closing = lidar(
+                ego.position,
+                ego.heading,
+                ego.velocity,
+                pos,
+                heading,
+                length,
+                width,
+                vel,
+                self.road_edges,
+                cfg["lidar_beams"],
+                cfg["lidar_range"],
+            )
+            if self.noise > 0:
+                dist = dist * (1.0 + self.noise * self.np_random.standard_normal(dist.shape))
+            scaled = [np.clip(dist / cfg["lidar_range"], 0.0, 1.0), np.clip(closing / 50.0, -1.0, 1.0)]
+            obs["lidar"] = np.stack(scaled, 1).astype(np.float32)
         if cfg["camera"]:
             frame = camera(
                 ego.position,

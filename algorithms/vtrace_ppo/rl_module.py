@@ -1,10 +1,16 @@
 """Actor-critic RLModule: separate actor and critic MLPs (no shared torso).
 
 ``model_config`` keys (defaults are the design's): ``actor_hiddens`` [128, 128], ``critic_hiddens``
-[128, 128], ``activation`` "relu" (or "tanh", "elu", "silu"), ``log_std_init`` −0.5.
+[128, 128], ``activation`` "relu" (or "tanh", "elu", "silu"), ``log_std_init`` −0.5; for image
+observations ``observation_layout`` (``encoders.observation_layout`` of the env's observation space: where
+each leaf lies in the flat vector; None: no images), ``conv_filters`` (``[[out_channels, kernel, stride],
+...]``, the Nature CNN by default) and ``conv_out`` 512. With images, the actor and the critic each put
+a ``FlatObservationEncoder`` (a CNN per image, the vector leaves as they are) before their MLP.
 
 Action distributions, chosen from the action space:
 - ``Discrete(n)``: Categorical over the actor's ``n`` logits.
+- ``MultiDiscrete(nvec)`` (1-D, starting at 0): one Categorical per component over its ``nvec[i]``
+  logits, independent: ``log π(a|s) = Σ_i log π_i(a_i|s)`` (RLlib's ``TorchMultiCategorical``).
 - ``Box(d)``: diagonal Gaussian ``N(μ_θ(s), diag(exp(2 log σ)))`` with a state-independent, learned
   ``log σ`` initialised at ``log_std_init``.
 - ``Dict`` / ``Tuple`` of those: a product distribution (``TorchMultiDistribution``), one child per leaf.
@@ -27,6 +33,7 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.distribution.torch.torch_distribution import (
     TorchCategorical,
     TorchDiagGaussian,
+    TorchMultiCategorical,
     TorchMultiDistribution,
 )
 from ray.rllib.core.rl_module.apis.inference_only_api import InferenceOnlyAPI
@@ -36,6 +43,8 @@ from ray.rllib.core.rl_module.torch import TorchRLModule
 from ray.rllib.utils.annotations import override
 from torch import nn
 
+from algorithms.vtrace_ppo.encoders import NATURE_CNN, NATURE_CNN_OUT, FlatObservationEncoder, check_conv_filters
+
 _HALF_LOG_2PI = 0.5 * math.log(2.0 * math.pi)
 ACTIVATIONS = {"relu": nn.ReLU, "tanh": nn.Tanh, "elu": nn.ELU, "silu": nn.SiLU}
 DEFAULT_MODEL_CONFIG: dict[str, Any] = {
@@ -43,6 +52,9 @@ DEFAULT_MODEL_CONFIG: dict[str, Any] = {
     "critic_hiddens": [128, 128],
     "activation": "relu",
     "log_std_init": -0.5,
+    "observation_layout": None,
+    "conv_filters": NATURE_CNN,
+    "conv_out": NATURE_CNN_OUT,
 }
 
 
@@ -67,6 +79,18 @@ def validate_model_config(model_config: dict[str, Any]) -> dict[str, Any]:
             raise ValueError(
                 f"model_config: {key} = {sizes!r}; allowed values: a list of 1-{MAX_LAYERS} ints in [1, {MAX_WIDTH}]"
             )
+    layout = cfg["observation_layout"]
+    if layout is not None:
+        if not isinstance(layout, list) or not all(
+            isinstance(e, dict) and type(e.get("size")) is int and e["size"] > 0 for e in layout
+        ):
+            raise ValueError(
+                "model_config: observation_layout; allowed values: None or "
+                "algorithms.vtrace_ppo.encoders.observation_layout(observation_space)"
+            )
+        check_conv_filters(layout, cfg["conv_filters"])
+    if type(cfg["conv_out"]) is not int or not 0 < cfg["conv_out"] <= MAX_WIDTH:
+        raise ValueError(f"model_config: conv_out = {cfg['conv_out']!r}; allowed values: an int in [1, {MAX_WIDTH}]")
     return cfg
 
 
@@ -99,12 +123,27 @@ def _struct(space: gym.Space, fn):
     return fn(space)
 
 
+ACTION_SPACES = "Discrete, MultiDiscrete (1-D, from 0), 1-D Box, or Dict/Tuple of those"
+
+
 def _leaf_dist_cls(space: gym.Space):
     if isinstance(space, gym.spaces.Discrete):
         return TorchCategorical
+    if isinstance(space, gym.spaces.MultiDiscrete) and len(space.shape) == 1 and not np.any(space.start):
+        return TorchMultiCategorical.get_partial_dist_cls(input_lens=[int(n) for n in space.nvec])
     if isinstance(space, gym.spaces.Box) and len(space.shape) == 1:
         return TorchDiagGaussian
-    raise ValueError(f"action space {space} not supported; allowed: Discrete, 1-D Box, or Dict/Tuple of those")
+    raise ValueError(f"action space {space} not supported; allowed: {ACTION_SPACES}")
+
+
+def _leaf_size(space: gym.Space) -> int:
+    """Actor outputs of an action leaf (a Box's means, a Discrete's or MultiDiscrete's logits)."""
+    _leaf_dist_cls(space)  # refuses what the module cannot act in
+    if isinstance(space, gym.spaces.Box):
+        return int(space.shape[0])
+    if isinstance(space, gym.spaces.MultiDiscrete):
+        return int(np.sum(space.nvec))
+    return int(space.n)
 
 
 class ActorCriticModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
@@ -125,16 +164,22 @@ class ActorCriticModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
                 "FlattenObservations connector"
             )
         obs_dim = int(self.observation_space.shape[0])
+        layout = cfg["observation_layout"]
+        if layout is not None and sum(e["size"] for e in layout) != obs_dim:
+            raise ValueError(
+                f"model_config: observation_layout covers {sum(e['size'] for e in layout)} numbers, the "
+                f"observation has {obs_dim}; allowed values: observation_layout(the env's observation space)"
+            )
         leaves = _leaves(self.action_space)
         self._leaf_kinds = ["gauss" if isinstance(s, gym.spaces.Box) else "cat" for s in leaves]
-        self._leaf_sizes = [int(s.shape[0]) if isinstance(s, gym.spaces.Box) else int(s.n) for s in leaves]
+        self._leaf_sizes = [_leaf_size(s) for s in leaves]
 
-        self.actor = mlp(obs_dim, cfg["actor_hiddens"], sum(self._leaf_sizes), cfg["activation"], out_gain=0.01)
+        self.actor = self._torso(cfg, cfg["actor_hiddens"], sum(self._leaf_sizes), out_gain=0.01)
         n_gauss = sum(n for n, k in zip(self._leaf_sizes, self._leaf_kinds, strict=True) if k == "gauss")
         if n_gauss:  # no unused parameter for DDP to wait on when every leaf is Discrete
             self.log_std = nn.Parameter(torch.full((n_gauss,), float(cfg["log_std_init"])))
         if not self.inference_only:
-            self.critic = mlp(obs_dim, cfg["critic_hiddens"], 1, cfg["activation"], out_gain=1.0)
+            self.critic = self._torso(cfg, cfg["critic_hiddens"], 1, out_gain=1.0)
             self.register_buffer("value_mean", torch.zeros(()))
             self.register_buffer("value_std", torch.ones(()))
 
@@ -146,6 +191,14 @@ class ActorCriticModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
             )
         else:
             self._dist_cls = _leaf_dist_cls(self.action_space)
+
+    def _torso(self, cfg: dict[str, Any], hiddens: list[int], mlp_out: int, out_gain: float) -> nn.Module:
+        """The actor's or the critic's network: an MLP on the flat observation, behind a
+        ``FlatObservationEncoder`` of its own when the observation holds images."""
+        if cfg["observation_layout"] is None:
+            return mlp(int(self.observation_space.shape[0]), hiddens, mlp_out, cfg["activation"], out_gain)
+        encoder = FlatObservationEncoder(cfg["observation_layout"], cfg["conv_filters"], cfg["conv_out"])
+        return nn.Sequential(encoder, mlp(encoder.out_dim, hiddens, mlp_out, cfg["activation"], out_gain))
 
     def _dist_inputs(self, obs: torch.Tensor) -> torch.Tensor:
         """Actor outputs laid out per leaf: ``[μ, log σ]`` for Box leaves, logits for Discrete ones."""

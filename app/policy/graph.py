@@ -7,12 +7,12 @@ What the env runner's connectors and RLlib's action handling do, in the order th
    component, concatenated.
 2. **Normalise** (a run with ``normalize_observations``, RLlib's ``MeanStdFilter``, statistics frozen at
    the checkpoint): ``x = clip((x − μ) / (σ + 1e-8), −c, c)``.
-3. **Actor** MLP → per action leaf the Gaussian mean ``μ_θ(x)`` (Box, with the learned ``log σ``) or the
-   logits (Discrete).
+3. **Actor** (its CNNs first, for image observations) → per action leaf the Gaussian mean ``μ_θ(x)``
+   (Box, with the learned ``log σ``) or the logits (Discrete; MultiDiscrete: one block per component).
 4. **Action**: deterministic (the default): the mean / the most likely category. Stochastic: the graph
    takes a ``noise`` input (the caller owns the random numbers, so the graph stays a function):
    Box ``a = μ + σ ε`` with ``ε ~ N(0, 1)``; Discrete ``a = argmax(logits + g)``, ``g = −log(−log u)``
-   with ``u ~ U(0, 1)`` (Gumbel-max: ``a ~ softmax(logits)``).
+   with ``u ~ U(0, 1)`` (Gumbel-max: ``a ~ softmax(logits)``), per component for MultiDiscrete.
 5. **To the env**: Box leaves unsquashed from ``[−1, 1]`` to ``[low, high]`` and clipped
    (``normalize_actions``, RLlib's default) or only clipped (``clip_actions``); Discrete leaves as they are.
 
@@ -49,11 +49,22 @@ def leaf_paths(space: gym.Space) -> list[tuple[str, gym.Space]]:
 
 
 def leaf_size(space: gym.Space) -> int:
-    """Actor outputs (and noise numbers) of an action leaf: a Box's dimensions, a Discrete's categories."""
+    """Actor outputs (and noise numbers) of an action leaf: a Box's dimensions, a Discrete's categories,
+    a MultiDiscrete's categories summed over its components."""
     if isinstance(space, gym.spaces.Box):
         return int(space.shape[0])
+    if isinstance(space, gym.spaces.MultiDiscrete):
+        return int(np.sum(space.nvec))
     assert isinstance(space, gym.spaces.Discrete), space
     return int(space.n)
+
+
+def _categorical(logits: torch.Tensor, u: torch.Tensor | None) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(a, log π(a))``: the most likely category, or with ``u`` Gumbel-max ``argmax(logits − log(−log u))``."""
+    scores = logits if u is None else logits - torch.log(-torch.log(u.clamp(1e-12, 1.0 - 1e-7)))
+    action = torch.argmax(scores, dim=-1)
+    logp = torch.gather(torch.log_softmax(logits, dim=-1), 1, action.unsqueeze(-1)).squeeze(-1)
+    return action, logp
 
 
 def input_dtype(space: gym.Space) -> np.dtype:
@@ -96,8 +107,10 @@ class PolicyGraph(nn.Module):
         self.obs_leaves = leaf_paths(observation_space)
         self.act_leaves = leaf_paths(action_space)
         for _, leaf in self.act_leaves:
-            if not isinstance(leaf, (gym.spaces.Box, gym.spaces.Discrete)):
-                raise ValueError(f"action space {leaf} not supported; allowed: Discrete, 1-D Box, Dict/Tuple of those")
+            if not isinstance(leaf, (gym.spaces.Box, gym.spaces.Discrete, gym.spaces.MultiDiscrete)):
+                raise ValueError(
+                    f"action space {leaf} not supported; allowed: Discrete, MultiDiscrete, 1-D Box, Dict/Tuple of those"
+                )
         self.deterministic = deterministic
         self.normalize_actions = normalize_actions
         self.clip_actions = clip_actions
@@ -180,18 +193,25 @@ class PolicyGraph(nn.Module):
                 dist_inputs += [mean, log_std.expand_as(mean)]
                 module_actions.append(action)
                 env_actions.append(self._to_env(action, i))
+            elif isinstance(space, gym.spaces.MultiDiscrete):
+                n = leaf_size(space)
+                components, start = [], 0
+                for k in (int(k) for k in space.nvec):
+                    u = None if noise is None else noise[:, noise_offset + start : noise_offset + start + k]
+                    action, component_logp = _categorical(out[:, offset + start : offset + start + k], u)
+                    components.append(action)
+                    logp = logp + component_logp
+                    start += k
+                dist_inputs.append(out[:, offset : offset + n])
+                module_actions.append(torch.stack(components, dim=-1))
+                env_actions.append(module_actions[-1])
             else:
                 assert isinstance(space, gym.spaces.Discrete)
                 n = int(space.n)
-                logits = out[:, offset : offset + n]
-                scores = logits
-                if noise is not None:
-                    u = noise[:, noise_offset : noise_offset + n].clamp(1e-12, 1.0 - 1e-7)
-                    scores = logits - torch.log(-torch.log(u))
-                action = torch.argmax(scores, dim=-1)
-                log_probs = torch.log_softmax(logits, dim=-1)
-                logp = logp + torch.gather(log_probs, 1, action.unsqueeze(-1)).squeeze(-1)
-                dist_inputs.append(logits)
+                u = None if noise is None else noise[:, noise_offset : noise_offset + n]
+                action, component_logp = _categorical(out[:, offset : offset + n], u)
+                logp = logp + component_logp
+                dist_inputs.append(out[:, offset : offset + n])
                 module_actions.append(action)
                 env_actions.append(action + int(space.start))
             offset += n

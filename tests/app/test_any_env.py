@@ -60,3 +60,27 @@ def test_train_then_evaluate_what_users_bring(outside_package, tmp_path, env_arg
     )
     assert evaluation.returncode == 0, evaluation.stdout[-3000:]
     assert json.loads((out / "checkpoints" / "evaluation.json").read_text())["episodes"] == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "env",
+    [
+        # uint8 H×W×C image, no preset, no --set: the image defaults put the Nature CNN before the MLP.
+        "tests.envs.toy_envs:LitSideEnv",
+        # MultiDiscrete observations and actions: one Categorical per component.
+        "tests.envs.toy_envs:CopyDigitsEnv",
+    ],
+)
+def test_image_and_multi_discrete_envs_learn_with_the_defaults(tmp_path, env):
+    """Random play averages 0.5 (LitSide) and 0.25 (CopyDigits); 0.9 needs the pixels / every component."""
+    out = tmp_path / "run"
+    run = _drover(
+        ["train", "--env", env, "--stop-return", "0.9", "--stop-timesteps", "40000", "--output", str(out)], ROOT
+    )
+    assert run.returncode == 0, run.stdout[-3000:]
+    result = json.loads((out / "result.json").read_text())
+    assert result["best_episode_return_mean"] >= 0.9, {k: result[k] for k in ("env_steps", "best_episode_return_mean")}
+    if "LitSide" in env:  # the image layer of the defaults
+        assert result["config"]["training"]["normalize_observations"] is False
+        assert result["config"]["model"]["actor_hiddens"] == [256]

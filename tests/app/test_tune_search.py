@@ -28,11 +28,22 @@ def test_parse_search_terms():
     assert terms[2].section == "env" and terms[2].candidates() == [1, 4]
 
 
+def test_grid_terms_take_json_arrays_of_values_with_commas():
+    weights = [{"collision": 50, "headway": 0.5}, {"collision": 800}]
+    (term,) = parse_search([f"env.reward_weights=grid:{json.dumps(weights)}"])
+    assert term.dist == "grid" and term.candidates() == weights
+    assert term.domain() == {"grid_search": weights}  # Tune runs every value
+    validate_search(Experiment(env="Driving-v0"), [term])  # each weighting builds the env
+    with pytest.raises(UsageError, match="--search env.reward_weights: .*colision"):
+        validate_search(Experiment(env="Driving-v0"), parse_search(['env.reward_weights=grid:[{"colision": 1}]']))
+
+
 @pytest.mark.parametrize(
     "items,message",
     [
         (["lr"], "expected key=DIST:ARGS"),
-        (["lr=normal:0:1"], "DIST one of loguniform, uniform, randint, choice"),
+        (["lr=normal:0:1"], "DIST one of loguniform, uniform, randint, choice, grid"),
+        (["lr=grid:[1e-4, 1e-3"], "not a JSON array"),
         (["lr=loguniform:0:1e-3"], "LOW > 0"),
         (["lr=uniform:1e-3:1e-4"], "LOW < HIGH"),
         (["foo.lr=uniform:0:1"], "prefix 'foo'"),
@@ -112,6 +123,7 @@ def test_search_is_interrupted_then_resumed_and_reports_the_best(tmp_path):
     best = max(t["best_episode_return_mean"] or -1 for t in summary["trials"])
     assert summary["best_episode_return_mean"] == best and 1e-4 <= summary["best_params"]["lr"] <= 1e-3
     assert "best_return" in resumed  # the results table
+    assert all((Path(t["checkpoint"]) / "drover_experiment.json").is_file() for t in summary["trials"])
     report = evaluate(Path(summary["checkpoint"]), episodes=1)  # the best checkpoint can be evaluated
     assert report["env"] == "CartPole-v1" and report["episode_return_mean"] > 0
 

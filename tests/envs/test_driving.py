@@ -18,6 +18,14 @@ def test_passes_gymnasium_env_checker(config):
     check_env(DrivingEnv(**config), skip_render_check=True)
 
 
+def test_camera_without_lidar():
+    env = gym.make("Driving-v0", camera=True, camera_size=16, lidar=False)
+    assert set(env.observation_space.spaces) == {"camera", "ego"}
+    obs, _ = env.reset(seed=0)
+    obs, *_ = env.step(env.action_space.sample())
+    assert env.observation_space.contains(obs) and set(obs) == {"camera", "ego"}
+
+
 def test_spaces_default_and_with_camera_and_signals():
     env = gym.make("Driving-v0")
     assert set(env.observation_space.spaces) == {"lidar", "ego"}

@@ -68,6 +68,23 @@ def test_multi_distribution_for_dict_actions():
     assert dist.logp(action).shape == (7,) and dist.entropy().shape == (7,)
 
 
+def test_one_categorical_per_component_for_multi_discrete_actions():
+    m = make(gym.spaces.MultiDiscrete([4, 2, 3]))
+    obs = torch.randn(256, 6)
+    out = m.forward_exploration({Columns.OBS: obs})
+    logits = out[Columns.ACTION_DIST_INPUTS]
+    assert logits.shape == (256, 9) and out[Columns.ACTIONS].shape == (256, 3)
+    blocks = torch.split(logits, [4, 2, 3], dim=-1)
+    expected = sum(
+        torch.log_softmax(b, -1).gather(1, out[Columns.ACTIONS][:, i : i + 1]).squeeze(1) for i, b in enumerate(blocks)
+    )
+    torch.testing.assert_close(out[Columns.ACTION_LOGP], expected)
+    greedy = m.forward_inference({Columns.OBS: obs})[Columns.ACTIONS]
+    assert torch.equal(greedy, torch.stack([b.argmax(-1) for b in blocks], dim=-1))
+    with pytest.raises(ValueError, match="MultiDiscrete \\(1-D, from 0\\)"):
+        make(gym.spaces.MultiDiscrete([[2, 2], [2, 2]]))
+
+
 def test_values_are_denormalised_and_critic_is_not_in_the_inference_copy():
     m = make(gym.spaces.Discrete(2))
     obs = torch.randn(4, 6)

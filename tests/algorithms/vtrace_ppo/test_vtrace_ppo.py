@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 
+import gymnasium as gym
 import numpy as np
 import pytest
 
@@ -248,12 +249,24 @@ def test_tune_runs_the_registered_trainable(ray_local, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("env_config", [{"discrete_controls": True}, {"camera": True, "camera_size": 16}])
 def test_driving_dict_spaces_train(ray_local, env_config):
+    """Dict observations and actions; with the camera, through a CNN in the learner and the runners."""
     import envs  # noqa: F401
+    from algorithms.vtrace_ppo.encoders import observation_layout
 
-    algo = small_config("Driving-v0", env_config).build_algo()
+    config = small_config("Driving-v0", env_config)
+    layout = observation_layout(gym.make("Driving-v0", **env_config).observation_space, normalized=False)
+    assert (layout is not None) == ("camera" in env_config)
+    config.rl_module(model_config={**SMALL, "observation_layout": layout, "conv_filters": [[4, 4, 2], [8, 3, 1]]})
+    algo = config.build_algo()
     try:
+        before = algo.get_module().get_state()
         result = train_until(algo, lambda r: "policy_loss" in learner(r))
         assert np.isfinite(learner(result)["policy_loss"])
+        if layout is not None:
+            convs = algo.get_module().actor[0].convs
+            assert len(convs) == 1  # the camera; ego and lidar are vectors
+            key = next(k for k in before if "convs.0.net.0.weight" in k and k.startswith("actor"))
+            assert not np.allclose(before[key], algo.get_module().get_state()[key])  # the CNN trained
     finally:
         algo.stop()
 

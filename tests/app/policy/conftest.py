@@ -7,6 +7,7 @@ from pathlib import Path
 import gymnasium as gym
 import pytest
 
+import tests.envs.toy_envs  # noqa: F401  (registers CopyDigits-v0 for real_observations)
 from app.experiment import Experiment
 from app.train import save_checkpoint
 
@@ -16,13 +17,18 @@ CASES = {
     "box": ("Pendulum-v1", {}, {"normalize_observations": True}),
     # Discrete actions.
     "discrete": ("CartPole-v1", {}, {}),
-    # Dict observations with a camera image, Dict actions (Box controls + Discrete turn signal).
+    # Dict observations with a camera image (through a CNN) and the filter, Dict actions (Box controls +
+    # Discrete turn signal).
     "dict": (
         "Driving-v0",
         {"camera": True, "camera_size": 16, "camera_stack": 2, "discrete_controls": True, "duration_s": 5.0},
-        {},
+        {"normalize_observations": True},
     ),
+    # MultiDiscrete observations (one-hot per component) and actions (one Categorical per component).
+    "multi_discrete": ("CopyDigits-v0", {}, {}),
 }
+ENV_MODULES = {"multi_discrete": ("tests.envs.toy_envs",)}
+MODELS = {"dict": {**TINY, "conv_filters": [[4, 4, 2], [8, 3, 1]], "conv_out": 16}}
 
 
 @pytest.fixture(scope="session")
@@ -30,8 +36,10 @@ def checkpoints(tmp_path_factory, ray_local) -> dict[str, Path]:
     """One briefly trained checkpoint per case (the filter has statistics, the weights moved)."""
     out = {}
     for case, (env, env_config, training) in CASES.items():
-        overrides = {"env": env_config, "model": TINY, "training": training}
-        experiment = Experiment(env=env, seed=0, num_envs_per_runner=4, overrides=overrides)
+        overrides = {"env": env_config, "model": MODELS.get(case, TINY), "training": training}
+        experiment = Experiment(
+            env=env, seed=0, num_envs_per_runner=4, overrides=overrides, env_modules=ENV_MODULES.get(case, ())
+        )
         algo = experiment.build_config().build_algo()
         try:
             algo.train()

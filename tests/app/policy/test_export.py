@@ -130,6 +130,21 @@ def test_stochastic_export_samples_with_correct_log_probs(checkpoints, tmp_path)
     assert np.allclose(deterministic["module_action"], mean, atol=1e-6)
 
 
+def test_stochastic_multi_discrete_export_samples_each_component_with_its_log_prob(checkpoints, tmp_path):
+    """Gumbel-max per component; ``action_logp`` = Σ_i log softmax(logits_i)[a_i], as TorchMultiCategorical."""
+    out = tmp_path / "policy.onnx"
+    spec = export_policy(checkpoints["multi_discrete"], "onnx", out, deterministic=False)
+    assert spec["noise"] == [{"leaf": "action", "kind": "gumbel_uniform", "size": 12}]
+    policy = OnnxPolicy(out)
+    outputs = policy.run(policy.batch_inputs(real_observations("CopyDigits-v0", {}, 512)), np.random.default_rng(0))
+    a, logits = outputs["module_action"], outputs["action_dist_inputs"].reshape(-1, 3, 4)
+    assert a.shape == (512, 3) and a.dtype.kind in "iu"
+    log_probs = logits - np.log(np.exp(logits).sum(-1, keepdims=True))
+    expected = np.take_along_axis(log_probs, a[..., None], -1).squeeze(-1).sum(-1)
+    assert np.allclose(outputs["action_logp"], expected, atol=1e-5)
+    assert len({row.tobytes() for row in a}) > 4  # really sampled
+
+
 def test_bad_observations_are_refused_by_field(checkpoints, tmp_path):
     out = tmp_path / "policy.onnx"
     export_policy(checkpoints["dict"], "onnx", out)
