@@ -258,7 +258,7 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
             targets, kl = self._batch_stats.pop(mid).whole_batch()
             if cfg.normalize_values:  # also with no targets: every rank must join PopArt's all-reduce
                 popart = self._popart.setdefault(mid, PopArt(beta=cfg.value_norm_beta))
-                popart.update(targets, module.value_mean, module.value_std, module.critic[-1])
+                popart.update(targets, module.value_mean, module.value_std, module.value_head)
             if cfg.use_kl_loss:
                 self._kl_coeff[mid] = adapt_kl_coeff(self._kl_coeff.get(mid, cfg.kl_coeff), kl, cfg.kl_target)
         self.fold_dropped_batches()

@@ -277,6 +277,12 @@ class ActorCriticModule(TorchRLModule, ValueFunctionAPI, InferenceOnlyAPI):
             Columns.VF_PREDS: self.compute_normalized_values(obs),
         }
 
+    @property
+    def value_head(self) -> nn.Linear:
+        """The critic's output layer (PopArt rescales it to preserve the outputs)."""
+        last = self.critic[-1]
+        return last[-1] if isinstance(last, nn.Sequential) else last
+
     def compute_normalized_values(self, obs: torch.Tensor) -> torch.Tensor:
         """v_φ(s), the critic's output in normalised units."""
         return self.critic(obs).squeeze(-1)

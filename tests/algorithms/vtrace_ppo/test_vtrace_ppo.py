@@ -258,15 +258,20 @@ def test_driving_dict_spaces_train(ray_local, env_config):
     assert (layout is not None) == ("camera" in env_config)
     config.rl_module(model_config={**SMALL, "observation_layout": layout, "conv_filters": [[4, 4, 2], [8, 3, 1]]})
     algo = config.build_algo()
+
+    def learner_weights() -> dict:  # copies: RLlib hands out numpy views of the learner's tensors
+        return {k: np.array(v, copy=True) for k, v in algo.learner_group.get_weights()["default_policy"].items()}
+
     try:
-        before = algo.get_module().get_state()
+        before = learner_weights()
         result = train_until(algo, lambda r: "policy_loss" in learner(r))
         assert np.isfinite(learner(result)["policy_loss"])
         if layout is not None:
-            convs = algo.get_module().actor[0].convs
-            assert len(convs) == 1  # the camera; ego and lidar are vectors
-            key = next(k for k in before if "convs.0.net.0.weight" in k and k.startswith("actor"))
-            assert not np.allclose(before[key], algo.get_module().get_state()[key])  # the CNN trained
+            assert len(algo.get_module().actor[0].convs) == 1  # the camera; ego and lidar are vectors
+            after = learner_weights()
+            for net in ("actor", "critic"):  # the learner trained both CNNs
+                key = f"{net}.0.convs.0.net.0.weight"
+                assert not np.allclose(before[key], after[key]), key
     finally:
         algo.stop()
 
