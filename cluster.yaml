@@ -71,7 +71,7 @@ head_setup_commands:
 head_start_ray_commands:
   - ~/drover-venv/bin/ray stop
   - >-
-    ulimit -n 65536; ~/drover-venv/bin/ray start --head --port=6379 --object-manager-port=8076
+    ulimit -n 65536; RAY_task_events_max_num_task_in_gcs=10000 ~/drover-venv/bin/ray start --head --port=6379 --object-manager-port=8076
     --autoscaling-config=~/ray_bootstrap_config.yaml --dashboard-host=127.0.0.1 --dashboard-port=8265
     --metrics-export-port=8080 --num-cpus=4
 

@@ -9,6 +9,12 @@ single-machine mode, the default on macOS and Windows). That setting holds for t
 a later ``ray start --address`` or ``ray.cluster_utils.Cluster`` in the same process still works. To
 listen on other interfaces, start a cluster (``ray start --head``, ``cluster.yaml``) and set
 ``RAY_ADDRESS``.
+
+The GCS keeps the events of the last ``task_events_max_num_task_in_gcs`` tasks for the dashboard's task
+view; at Ray's default (100,000) a long run's GCS grows by the events of every sample request, weight
+broadcast and metrics call until that many have run (days at IMPALA's call rate). The local Ray keeps
+:data:`TASK_EVENTS_KEPT`; a cluster sets ``RAY_task_events_max_num_task_in_gcs`` on its head node
+(``cluster.yaml``).
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from collections.abc import Iterator
 from typing import Any
 
 LOOPBACK = "127.0.0.1"
+TASK_EVENTS_KEPT = 10_000
 SINGLE_MACHINE_VAR = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
 
 
@@ -43,5 +50,12 @@ def start_local_ray(num_cpus: int, **kwargs: Any) -> None:
     """``ray.init`` of a new single-machine Ray bound to 127.0.0.1 (``kwargs`` go to ``ray.init``)."""
     import ray
 
+    system_config = {"task_events_max_num_task_in_gcs": TASK_EVENTS_KEPT, **kwargs.pop("_system_config", {})}
     with _single_machine():
-        ray.init(num_cpus=num_cpus, include_dashboard=False, _node_ip_address=LOOPBACK, **kwargs)
+        ray.init(
+            num_cpus=num_cpus,
+            include_dashboard=False,
+            _node_ip_address=LOOPBACK,
+            _system_config=system_config,
+            **kwargs,
+        )

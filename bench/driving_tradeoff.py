@@ -2,7 +2,7 @@
 vs progress vs comfort), each trial evaluated on the same held-out scenarios, collision rate against mean
 speed with the IDM/MOBIL driver on the same axes.
 
-    python bench/driving_tradeoff.py [--stop-timesteps 300000] [--episodes 100]
+    python bench/driving_tradeoff.py [--stop-timesteps 250000] [--episodes 100]
 
 Every weighting trains with the same budget, seed and settings (the Driving-v0 preset), through
 ``drover tune --scheduler fifo`` (every trial to the end) with ``env.reward_weights=grid:[...]``; the
@@ -32,7 +32,6 @@ RESULTS = ROOT / "bench" / "results" / "driving_tradeoff.json"
 # name → the reward weights it changes (the rest: DEFAULT_REWARD_WEIGHTS).
 WEIGHTINGS: dict[str, dict[str, float]] = {
     "crash 20, no headway (first weighting)": {"collision": 20.0, "road_departure": 20.0, "headway": 0.0},
-    "crash 50, headway 0.5": {"collision": 50.0, "road_departure": 50.0, "headway": 0.5},
     "crash 200, headway 1 (default)": {},
     "crash 800, headway 2": {"collision": 800.0, "road_departure": 800.0, "headway": 2.0},
     "default, comfort x5": {"jerk": 0.1, "steering_rate": 0.25, "lateral_accel": 0.5},
@@ -79,7 +78,7 @@ def plot(rows: list[dict[str, Any]], reference: dict[str, Any], path: Path) -> N
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--stop-timesteps", type=int, default=300_000, help="env steps per weighting")
+    parser.add_argument("--stop-timesteps", type=int, default=250_000, help="env steps per weighting")
     parser.add_argument("--episodes", type=int, default=100, help="evaluation episodes per driver")
     parser.add_argument("--seed", type=int, default=0, help="training seed (evaluation: held-out seeds)")
     parser.add_argument("--runs", type=Path, default=ROOT / "runs" / "driving-tradeoff")

@@ -215,6 +215,36 @@ def driving_table() -> str:
     return "\n".join(lines)
 
 
+def driving_tradeoff_table() -> str:
+    data = _results("driving_tradeoff.json")
+    lines = [
+        "| reward weighting | changed weights | env steps | collisions | per 100 km | speed ÷ limit | off-road "
+        "| jerk RMS |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for row in data["rows"]:
+        if "figures" not in row:
+            lines.append(f"| {row['weighting']} | – | – | {row['error']} | | | | |")
+            continue
+        f, changed = row["figures"], ", ".join(f"{k} {v:g}" for k, v in row["reward_weights"].items()) or "none"
+        lines.append(
+            f"| {row['weighting']} | {changed} | {_int(row['env_steps'])} | {100 * f['collision_rate']:.1f} % | "
+            f"{f['collisions_per_100km']:.1f} | {f['speed_fraction_mean']:.2f} | {100 * f['offroad_rate']:.1f} % | "
+            f"{f['jerk_rms_mean']:.1f} |"
+        )
+    idm, m = data["idm_mobil"], data["machine"]
+    lines += [
+        f"| IDM/MOBIL (reference) | – | – | {100 * idm['collision_rate']:.1f} % | {idm['collisions_per_100km']:.1f} | "
+        f"{idm['speed_fraction_mean']:.2f} | {100 * idm['offroad_rate']:.1f} % | {idm['jerk_rms_mean']:.1f} |",
+        "",
+        f"`bench/results/driving_tradeoff.json` (`python bench/driving_tradeoff.py`, plot `driving_tradeoff.png`): "
+        f"{_int(m['stop_timesteps'])} env steps per weighting (training seed {m['training_seed']}, "
+        f"{_int(m['train_s_all_weightings'])} s for all of them), {m['episodes']} evaluation episodes each from "
+        f"seed {m['evaluation_seeds_from']:,}, deterministic policies.",
+    ]
+    return "\n".join(lines)
+
+
 def soak_table() -> str:
     data = _results("soak.json")
     lines = [

@@ -8,6 +8,7 @@ from pathlib import Path
 import yaml
 from ray.autoscaler._private.util import prepare_config, validate_config
 
+from app.local_ray import TASK_EVENTS_KEPT
 from app.placement import LEARNER_RESOURCE, RUNNER_RESOURCE
 
 CLUSTER_YAML = Path(__file__).resolve().parents[1] / "cluster.yaml"
@@ -45,5 +46,6 @@ def test_dashboard_is_private_and_drover_is_installed():
     config = _load()
     head_start = " ".join(config["head_start_ray_commands"])
     assert "--dashboard-host=127.0.0.1" in head_start
+    assert f"RAY_task_events_max_num_task_in_gcs={TASK_EVENTS_KEPT}" in head_start  # as app/local_ray.py
     assert any("pip install -q torch==2.13.0" in c for c in config["setup_commands"])
     assert any("pip install -q -e ~/drover" in c for c in config["setup_commands"])
