@@ -3,8 +3,10 @@ scenarios, scored by ``drover evaluate``'s own code (``app.driving_figures``).
 
     python bench/driving_table.py --episodes 200 --checkpoint "Drover (lidar)=models/driving-v0"
 
-Every driver gets the same env settings (the first checkpoint's, or Driving-v0's defaults) and the same
-seeds (``--seed`` … ``--seed + episodes − 1``; 1,000,000 by default: never a training seed). Writes
+Every driver gets the same scenario settings (the first checkpoint's, or Driving-v0's defaults) and the
+same seeds (``--seed`` … ``--seed + episodes − 1``; 1,000,000 by default: never a training seed), so the
+same initial scenarios; each checkpoint keeps its own sensor and action settings (:data:`SENSOR_KEYS`:
+policies trained on different sensors can share the table). Writes
 ``bench/results/driving_table.json`` (the reports, per-episode figures left out) and prints the markdown
 table that ``bench/report.py`` puts in ``docs/benchmarks.md``.
 """
@@ -26,6 +28,11 @@ from app.evaluate import HELD_OUT_SEED, evaluate  # noqa: E402
 from app.experiment import EXPERIMENT_FILE  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "driving_table.json"
+SENSOR_KEYS = (
+    *("lidar", "lidar_beams", "lidar_range"),
+    *("camera", "camera_size", "camera_stack", "camera_resolution"),
+    "discrete_controls",
+)
 TRAINING_FILE = "training_result.json"  # a shipped checkpoint's copy of its run's result.json (models/)
 
 
@@ -48,7 +55,8 @@ def main(argv: list[str] | None = None) -> int:
 
     env_config = {}
     if args.checkpoint:
-        env_config = json.loads((args.checkpoint[0][1] / EXPERIMENT_FILE).read_text())["env_config"]
+        first = json.loads((args.checkpoint[0][1] / EXPERIMENT_FILE).read_text())["env_config"]
+        env_config = {k: v for k, v in first.items() if k not in SENSOR_KEYS}
     drivers: list[tuple[str, Path | None]] = [("IDM/MOBIL", None), *args.checkpoint]
     reports, seconds, training = {}, {}, {}
     for name, checkpoint in drivers:

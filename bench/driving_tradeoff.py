@@ -3,6 +3,7 @@ vs progress vs comfort), each trial evaluated on the same held-out scenarios, co
 speed with the IDM/MOBIL driver on the same axes.
 
     python bench/driving_tradeoff.py [--stop-timesteps 250000] [--episodes 100]
+    python bench/driving_tradeoff.py --evaluate-only --episodes 200   # the trained grid, evaluated again
 
 Every weighting trains with the same budget, seed and settings (the Driving-v0 preset), through
 ``drover tune --scheduler fifo`` (every trial to the end) with ``env.reward_weights=grid:[...]``; the
@@ -39,7 +40,7 @@ WEIGHTINGS: dict[str, dict[str, float]] = {
 FIGURES = ("collision_rate", "collisions_per_100km", "speed_fraction_mean", "offroad_rate", "jerk_rms_mean")
 
 
-def run_tune(out: Path, stop_timesteps: int, seed: int) -> dict[str, Any]:
+def run_tune(out: Path, stop_timesteps: int, seed: int) -> None:
     grid = json.dumps(list(WEIGHTINGS.values()))
     command = [
         *(sys.executable, "-m", "app", "tune", "--env", "Driving-v0", "--scheduler", "fifo", "--num-samples", "1"),
@@ -47,7 +48,6 @@ def run_tune(out: Path, stop_timesteps: int, seed: int) -> dict[str, Any]:
         *("--search", f"env.reward_weights=grid:{grid}"),
     ]
     subprocess.run(command, cwd=ROOT, check=True)
-    return json.loads((out / "best_config.json").read_text())
 
 
 def _figures(report: dict[str, Any]) -> dict[str, Any]:
@@ -83,11 +83,16 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=0, help="training seed (evaluation: held-out seeds)")
     parser.add_argument("--runs", type=Path, default=ROOT / "runs" / "driving-tradeoff")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument("--evaluate-only", action="store_true", help="evaluate the grid already trained in --runs")
     args = parser.parse_args(argv)
 
     start = time.perf_counter()
-    summary = run_tune(args.runs, args.stop_timesteps, args.seed)
-    train_s = time.perf_counter() - start
+    timing = args.runs / "train_s.json"  # the grid's training wall time, kept for --evaluate-only
+    if not args.evaluate_only:
+        run_tune(args.runs, args.stop_timesteps, args.seed)
+        timing.write_text(json.dumps(round(time.perf_counter() - start, 1)))
+    summary = json.loads((args.runs / "best_config.json").read_text())
+    train_s = json.loads(timing.read_text()) if timing.is_file() else None
     names = {json.dumps(w, sort_keys=True): name for name, w in WEIGHTINGS.items()}
     rows = []
     for trial in summary["trials"]:
@@ -120,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
                     "episodes": args.episodes,
                     "training_seed": args.seed,
                     "evaluation_seeds_from": HELD_OUT_SEED,
-                    "train_s_all_weightings": round(train_s, 1),
+                    "train_s_all_weightings": train_s,
                 },
             },
             indent=2,

@@ -280,6 +280,7 @@ REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("benchmarks.md", "spider-speed"): spider_speed_table,
     ("benchmarks.md", "serve-latency"): serve_latency_table,
     ("benchmarks.md", "driving-table"): driving_table,
+    ("benchmarks.md", "driving-tradeoff"): driving_tradeoff_table,
     ("benchmarks.md", "drills"): drills_table,
     ("benchmarks.md", "soak"): soak_table,
 }
