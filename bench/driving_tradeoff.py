@@ -61,10 +61,11 @@ def plot(rows: list[dict[str, Any]], reference: dict[str, Any], path: Path) -> N
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for row in rows:
+    for k, row in enumerate(rows):
         x, y = row["figures"]["speed_fraction_mean"], 100 * row["figures"]["collision_rate"]
         ax.scatter(x, y, s=40)
-        ax.annotate(row["weighting"], (x, y), textcoords="offset points", xytext=(5, 4), fontsize=8)
+        offset = (5, 4) if k % 2 == 0 else (5, -12)  # neighbours' labels on either side
+        ax.annotate(row["weighting"], (x, y), textcoords="offset points", xytext=offset, fontsize=8)
     x, y = reference["speed_fraction_mean"], 100 * reference["collision_rate"]
     ax.scatter(x, y, marker="*", s=160, color="black")
     ax.annotate("IDM/MOBIL", (x, y), textcoords="offset points", xytext=(6, -10), fontsize=8)
