@@ -39,7 +39,11 @@ def main() -> None:
             "driver_node": ray.get_runtime_context().get_node_id(),
             "runner_nodes": runner_nodes,
             "env_steps": [r["env_runners"].get("num_env_steps_sampled_lifetime", 0) for r in results],
-            "learner_updates": results[-1]["learners"]["__all_modules__"]["num_learner_updates"],
+            # An IMPALA iteration without a finished update reports no learner stats: the last one that has.
+            "learner_updates": next(
+                (r["learners"]["__all_modules__"]["num_learner_updates"] for r in reversed(results) if "learners" in r),
+                0,
+            ),
         }
         print("REPORT " + json.dumps(report), flush=True)
     finally:
