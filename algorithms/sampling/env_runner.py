@@ -23,9 +23,12 @@ three things that cost time on every vector step and change nothing are skipped:
   the module's actions (whole episodes, random actions and other pipelines use RLlib's ``_sample``).
 
 Every vector step also goes through ``FiniteEnvOutputs`` (NaN/inf observation and reward entries → 0,
-counted). A runner in its own Ray actor process also calls ``gc.freeze()`` once set up: the objects the imports
-and set-up made (torch, Ray, MuJoCo) leave the collector's generations, so a full collection scans only
-what sampling made. What each of these is worth: ``docs/performance-notes.md``.
+counted), and each sub-env of a ``SyncVectorEnv`` sits in a ``RestartingSubEnv`` (a sub-env whose
+``step()`` raises is rebuilt alone, that step a truncation; RLlib would recreate them all and drop the
+call's steps; with ``restart_failed_sub_environments``). A runner in its own Ray actor process also
+calls ``gc.freeze()`` once set up: the objects the imports and set-up made (torch, Ray, MuJoCo) leave
+the collector's generations, so a full collection scans only what sampling made. What each of these is
+worth: ``docs/performance-notes.md``.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv, VectorWrapper
 from gymnasium.wrappers.vector import DictInfoToList
 from ray.rllib.callbacks.callbacks import RLlibCallback
 from ray.rllib.core.columns import Columns
-from ray.rllib.env.env_runner import ENV_STEP_FAILURE
+from ray.rllib.env.env_runner import ENV_STEP_FAILURE, NUM_ENV_STEP_FAILURES_LIFETIME
 from ray.rllib.env.single_agent_env_runner import SingleAgentEnvRunner
 from ray.rllib.env.single_agent_episode import SingleAgentEpisode
 from ray.rllib.utils.annotations import override
@@ -52,6 +55,7 @@ from algorithms.sampling import rng_state
 from algorithms.sampling.batched_connectors import BatchedObservations
 from algorithms.sampling.finite_env_outputs import FiniteEnvOutputs
 from algorithms.sampling.observation_filter import BatchMeanStdFilter
+from algorithms.sampling.sub_env_restarts import RestartingSubEnv, install
 
 _PER_ENV_INFOS = "drover_per_env_infos"
 
@@ -97,6 +101,9 @@ class VectorEnvRunner(EnvRunnerInternals, SingleAgentEnvRunner):
     def __init__(self, *, config, **kwargs) -> None:
         self.consecutive_env_failures = 0  # failed env steps since the last good one (make_env runs in init)
         self.non_finite_before = 0  # repaired steps of guards replaced by make_env
+        self.sub_envs: list[RestartingSubEnv] = []
+        self.sub_env_failures_before = 0  # failed steps of sub-envs replaced by make_env
+        self._sub_env_failures_logged = 0
         super().__init__(config=config, **kwargs)
         if self.worker_index and in_ray_actor():  # a remote runner (index ≥ 1), not the algorithm's local one
             gc.freeze()
@@ -114,6 +121,9 @@ class VectorEnvRunner(EnvRunnerInternals, SingleAgentEnvRunner):
             self.env = ListInfos(guard)
         elif isinstance(self.env, DictInfoToList):
             guard = self.env.env = FiniteEnvOutputs(self.env.env)
+        self.sub_env_failures_before += sum(e.num_failures for e in self.sub_envs)
+        restart = self.config.restart_failed_sub_environments
+        self.sub_envs = install(vec) if restart and isinstance(vec, SyncVectorEnv) else []
         old = getattr(self, "guard", None)  # make_env again (a failed env recreated): keep the count
         self.non_finite_before += old.num_non_finite_steps if old is not None else 0
         self.guard = guard
@@ -135,6 +145,14 @@ class VectorEnvRunner(EnvRunnerInternals, SingleAgentEnvRunner):
             new = total - self._non_finite_logged
             self._non_finite_logged = total
             self.metrics.log_value("num_env_steps_non_finite", new, reduce="lifetime_sum")
+        if self.sub_envs:
+            failures = self.sub_env_failures_before + sum(e.num_failures for e in self.sub_envs)
+            self.metrics.log_value(
+                NUM_ENV_STEP_FAILURES_LIFETIME, failures - self._sub_env_failures_logged, reduce="lifetime_sum"
+            )
+            self._sub_env_failures_logged = failures
+            in_a_row = max(e.consecutive_failures for e in self.sub_envs)
+            self.metrics.log_value("num_env_step_failures_consecutive", in_a_row, reduce="max")
         return super().get_metrics()
 
     def _episode_callback_registered(self, which: str) -> bool:

@@ -272,7 +272,7 @@ class VTracePPO(IMPALA):
         if failures and failures >= self.config.max_consecutive_env_failures:
             raise EnvFailingError(
                 f"env {self.config.env!r} failed {int(failures)} steps in a row in an env runner (each time "
-                "recreated); the env runner's log has the traceback"
+                "rebuilt); the env runner's log has the traceback"
             )
         self._check_learners()
         # RLlib's LearnerGroup drops a batch for the remote learners that already hold

@@ -115,6 +115,7 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local, tmp_
     assert published >= 5  # the weights the external actor pulls keep moving
     returns = [r["env_runners"].get("episode_return_mean", 0) for r in results]
     assert max(returns) > 40, returns  # training on what came through Redis improves the policy (random ≈ 22)
+
     # An iteration whose learner reported nothing (IMPALA collects the learner thread's metrics every
     # BATCHES_PER_AGGREGATION updates) keeps the keys with NaN (RLlib's empty window): only iterations
     # whose update count grew carry this iteration's figures.

@@ -442,7 +442,7 @@ def test_a_persistently_failing_env_ends_the_run_and_a_flaky_one_does_not(ray_lo
         assert result["fault_tolerance"]["num_remote_worker_restarts"] == 0  # no runner restart needed
     finally:
         flaky.stop()
-    _assert_train_raises(small_config("FlakyCartPole", {"raise": 1.0}), EnvFailingError, "failed 20 steps in a row")
+    _assert_train_raises(small_config("FlakyCartPole", {"raise": 1.0}), EnvFailingError, r"failed \d+ steps in a row")
 
 
 @pytest.mark.slow
