@@ -23,7 +23,7 @@ GAUGES: dict[str, tuple[str, str]] = {
     "drover_rho_clip_fraction": ("rho_clip_fraction", "Fraction of V-trace importance weights clipped at rho-bar"),
     "drover_learner_updates_per_s": ("learner_updates_per_s", "Learner updates (weight versions) per second"),
     "drover_env_runner_restarts": ("env_runner_restarts", "Env runners restarted after a failure (lifetime)"),
-    "drover_env_step_failures": ("env_step_failures", "Env steps that raised (envs recreated)"),
+    "drover_env_step_failures": ("env_step_failures", "Env steps that raised (that sub-env rebuilt)"),
     "drover_skipped_updates": ("skipped_updates", "Learner updates skipped for a non-finite loss or gradient"),
     "drover_non_finite_env_steps": ("non_finite_env_steps", "Env steps whose NaN/inf outputs were repaired"),
 }

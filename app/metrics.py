@@ -65,7 +65,7 @@ class IterationMetrics:
     skipped_updates: int = 0  # non-finite loss or gradient: the optimizer step was skipped
     non_finite_env_steps: int = 0  # NaN/inf observations or rewards repaired by the runners
     env_runner_restarts: int = 0  # remote env runners restarted after a failure (lifetime)
-    env_step_failures: int = 0  # env steps that raised (the runner's envs recreated each time; lifetime)
+    env_step_failures: int = 0  # env steps that raised (that sub-env rebuilt each time; lifetime)
 
     def row(self) -> dict[str, Any]:
         return asdict(self)

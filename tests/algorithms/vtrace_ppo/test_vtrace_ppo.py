@@ -437,7 +437,7 @@ def test_a_persistently_failing_env_ends_the_run_and_a_flaky_one_does_not(ray_lo
     flaky = small_config("FlakyCartPole", {"raise": 0.002, "seed": 0}).build_algo()
     try:
         result = train_until(flaky, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 20_000)
-        assert result["env_runners"]["num_env_step_failures"] > 0  # failed steps, envs recreated, sampling on
+        assert result["env_runners"]["num_env_step_failures"] > 0  # failed steps, those sub-envs rebuilt, sampling on
         assert result["env_runners"]["num_env_steps_sampled_lifetime"] > 20_000
         assert result["fault_tolerance"]["num_remote_worker_restarts"] == 0  # no runner restart needed
     finally:
