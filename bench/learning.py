@@ -7,6 +7,10 @@ sizes (the VTracePPO preset's); APPO keeps its own loss settings otherwise. Writ
     python bench/learning.py                              # CartPole-v1, Pendulum-v1, Spider-v0; 1 seed
     python bench/learning.py --envs CartPole-v1 --seeds 0 1 2
     python bench/learning.py --envs Spider-v0 --steps Spider-v0=5000000
+    python bench/learning.py --envs Hopper-v5 Ant-v5 --seeds 0 1 2   # any env drover train takes
+
+An env without a preset trains with the defaults of its space kind, as ``drover train --env ID`` does.
+Every minute of a run prints a progress line (env steps, steps/s, return).
 """
 
 from __future__ import annotations
@@ -28,8 +32,18 @@ import ray  # noqa: E402
 import envs  # noqa: E402,F401  (registers the envs)
 from app.experiment import Experiment  # noqa: E402
 
-THRESHOLDS = {"CartPole-v1": 450.0, "Pendulum-v1": -400.0, "Spider-v0": None}
+DEFAULT_ENVS = ("CartPole-v1", "Pendulum-v1", "Spider-v0")
+# The return each env counts as learned (issue goals for Hopper/Ant: 2,000 at 1M steps); None: no threshold.
+THRESHOLDS: dict[str, float | None] = {
+    "CartPole-v1": 450.0,
+    "Pendulum-v1": -400.0,
+    "Spider-v0": None,
+    "Hopper-v5": 2000.0,
+    "Ant-v5": 2000.0,
+}
 DEFAULT_STEPS = {"CartPole-v1": 300_000, "Pendulum-v1": 500_000, "Spider-v0": 300_000}
+OTHER_ENV_STEPS = 1_000_000  # an env with no entry above
+PROGRESS_EVERY_S = 60.0
 RESULTS = Path(__file__).parent / "results"
 
 
@@ -66,6 +80,7 @@ def run(system: str, env: str, seed: int, max_steps: int) -> dict:
     config = (vtrace_ppo_config if system == "VTracePPO" else appo_config)(env, seed)
     algo = config.build_algo()
     curve, start, steps = [], time.perf_counter(), 0
+    shown = start
     try:
         while steps < max_steps:
             result = algo.train()
@@ -73,9 +88,17 @@ def run(system: str, env: str, seed: int, max_steps: int) -> dict:
             ret = result["env_runners"].get("episode_return_mean", math.nan)
             if not math.isnan(ret):
                 curve.append((steps, round(time.perf_counter() - start, 2), round(float(ret), 3)))
+            now = time.perf_counter()
+            if now - shown >= PROGRESS_EVERY_S:
+                shown = now
+                print(
+                    f"  {env} {system} seed {seed}: {steps:,} env steps, {steps / (now - start):,.0f} steps/s, "
+                    f"return {ret:.1f}",
+                    flush=True,
+                )
     finally:
         algo.stop()
-    threshold = THRESHOLDS[env]
+    threshold = THRESHOLDS.get(env)
     hit = next((c for c in curve if threshold is not None and c[2] >= threshold), None)
     return {
         "system": system,
@@ -105,7 +128,7 @@ def plot(rows: list[dict], path: Path) -> None:
             axes[1][j].plot(wall, ret, color=color, label=label, alpha=0.8)
         for i, xlabel in enumerate(("env steps", "wall time (s)")):
             ax = axes[i][j]
-            if THRESHOLDS[env] is not None:
+            if THRESHOLDS.get(env) is not None:
                 ax.axhline(THRESHOLDS[env], color="grey", linestyle="--", linewidth=1)
             ax.set_xlabel(xlabel)
             ax.set_ylabel("episode return (mean)")
@@ -118,12 +141,17 @@ def plot(rows: list[dict], path: Path) -> None:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--envs", nargs="+", default=list(THRESHOLDS), choices=list(THRESHOLDS))
+    parser.add_argument("--envs", nargs="+", default=list(DEFAULT_ENVS), help="env ids (as drover train --env)")
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--systems", nargs="+", default=["VTracePPO", "APPO"], choices=["VTracePPO", "APPO"])
     parser.add_argument("--steps", nargs="*", default=[], metavar="ENV=N", help="step budget per env")
     args = parser.parse_args()
     budgets = {**DEFAULT_STEPS, **{k: int(v) for k, v in (s.split("=") for s in args.steps)}}
+    for env in args.envs:  # an unknown id: one line before Ray starts
+        try:
+            Experiment(env=env).resolved()
+        except ValueError as err:
+            raise SystemExit(f"bench/learning.py: {err}") from None
 
     ray.init(num_cpus=4, include_dashboard=False, log_to_driver=False)
     rows = []
@@ -138,7 +166,7 @@ def main() -> None:
         for env in args.envs:
             for seed in args.seeds:
                 for system in args.systems:
-                    row = run(system, env, seed, budgets[env])
+                    row = run(system, env, seed, budgets.get(env, OTHER_ENV_STEPS))
                     rows.append(row)
                     print(
                         f"{env:12s} {system:10s} seed {seed}: best {row['best_return']}, steps to threshold "

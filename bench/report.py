@@ -107,8 +107,8 @@ def learning_table() -> str:
     data = _results("learning.json")
     lines = [
         "| env | threshold | system | seed | steps to threshold | s to threshold | best return | final return "
-        "| env steps run |",
-        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| env steps run | wall s |",
+        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in sorted(data["results"], key=lambda r: (r["env"], r["system"] != "VTracePPO", r["seed"])):
         reached = r["steps_to_threshold"] is not None
@@ -117,7 +117,7 @@ def learning_table() -> str:
         run = _int(r["curve"][-1][0]) if r["curve"] else "–"
         lines.append(
             f"| {r['env']} | {_int(r['threshold'])} | {r['system']} | {r['seed']} | {steps} | {seconds} | "
-            f"{_int(r['best_return'])} | {_int(r['final_return'])} | {run} |"
+            f"{_int(r['best_return'])} | {_int(r['final_return'])} | {run} | {r['wall_s']:.0f} |"
         )
     m = data["machine"]
     lines += ["", f"`bench/results/learning.json`: {m['cpus']} CPUs, Python {m['python']}."]
@@ -144,11 +144,20 @@ def spider_speed_table() -> str:
 
 def serve_latency_rows(rows: list[dict[str, Any]]) -> list[str]:
     """The serving table's lines (``bench/serve_latency.py`` prints the same)."""
-    lines = ["| env | path | clients | p50 ms | p99 ms | actions/s |", "|---|---|---:|---:|---:|---:|"]
+    lines = [
+        "| env | path | clients | p50 ms | p99 ms | actions/s | CPU cores: clients / server (busiest process) |",
+        "|---|---|---:|---:|---:|---:|---|",
+    ]
     for r in rows:
+        cpu = (
+            f"{r['client_cpu_cores']:.2f} / {r['server_cpu_cores']:.2f} "
+            f"({r['busiest_server_process']} {r['busiest_server_process_cores']:.2f})"
+            if "client_cpu_cores" in r
+            else ""
+        )
         lines.append(
             f"| {r['env']} | {r['path']} | {r['clients']} | {r['p50_ms']:.2f} | {r['p99_ms']:.2f} | "
-            f"{r['actions_per_s']:,.0f} |"
+            f"{r['actions_per_s']:,.0f} | {cpu} |"
         )
     return lines
 

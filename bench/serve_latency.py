@@ -10,7 +10,9 @@ measured three ways in the same run:
 - ``serve``: ``drover serve`` on a loopback port, 1, 8 and 64 concurrent clients (asyncio + aiohttp in
   this process, one observation per ``POST /act``; Serve batches concurrent requests).
 
-Each row: p50 / p99 latency per action and actions per second over ``--seconds`` seconds. Writes
+Each row: p50 / p99 latency per action and actions per second over ``--seconds`` seconds; a ``serve`` row
+also has where the CPU went meanwhile (cores busy: this client process, the whole ``drover serve`` process
+tree, and its busiest process, e.g. the replica whose event loop parses every request). Writes
 ``bench/results/serve_latency.json`` and prints a markdown table.
 
     python bench/serve_latency.py [--seconds 10] [--checkpoint Spider-v0=runs/spider/checkpoints/final]
@@ -137,6 +139,39 @@ async def _clients(url: str, bodies: list[bytes], clients: int, seconds: float) 
     return latencies, time.perf_counter() - start
 
 
+def _cpu_seconds(root: Any) -> dict[int, tuple[str, float]]:
+    """pid → (process title, user + system CPU seconds) for ``root`` (a psutil.Process) and its descendants."""
+    import psutil
+
+    out = {}
+    for proc in [root, *root.children(recursive=True)]:
+        try:
+            times = proc.cpu_times()
+            command = (proc.cmdline() or [proc.name()])[0].split()[0]
+            title = "drover serve" if proc.pid == root.pid else Path(command).name
+            out[proc.pid] = (title, times.user + times.system)
+        except psutil.Error:
+            continue
+    return out
+
+
+def _cpu_split(root: Any, run) -> tuple[Any, dict[str, Any]]:
+    """``run()``'s result, and the cores it kept busy: this process, ``root``'s tree, its busiest process."""
+    before, client = _cpu_seconds(root), time.process_time()
+    start = time.perf_counter()
+    result = run()
+    wall = time.perf_counter() - start
+    after, client = _cpu_seconds(root), time.process_time() - client
+    used = {pid: (name, t - before[pid][1]) for pid, (name, t) in after.items() if pid in before}
+    name, busiest = max(used.values(), key=lambda v: v[1], default=("", 0.0))
+    return result, {
+        "client_cpu_cores": round(client / wall, 2),
+        "server_cpu_cores": round(sum(t for _, t in used.values()) / wall, 2),
+        "busiest_server_process": name,
+        "busiest_server_process_cores": round(busiest / wall, 2),
+    }
+
+
 def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
@@ -192,9 +227,13 @@ def measure(
     try:
         url = f"http://127.0.0.1:{port}/act"
         asyncio.run(_clients(url, bodies, 8, 2.0))  # warm-up
+        import psutil
+
+        server = psutil.Process(proc.pid)
         for clients in CLIENTS:
-            latencies, wall = asyncio.run(_clients(url, bodies, clients, seconds))
-            rows.append(_row(env_name, "serve", clients, latencies, wall))
+            run = lambda n=clients: asyncio.run(_clients(url, bodies, n, seconds))  # noqa: E731
+            (latencies, wall), cpu = _cpu_split(server, run)
+            rows.append(_row(env_name, "serve", clients, latencies, wall) | cpu)
     finally:
         os.killpg(proc.pid, signal.SIGINT)
         try:
