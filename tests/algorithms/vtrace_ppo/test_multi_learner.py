@@ -39,7 +39,7 @@ def test_two_learners_stay_identical_and_learn_cartpole(ray_local):
             result = algo.train()
             steps = result["env_runners"].get("num_env_steps_sampled_lifetime", 0) or 0
             best = max(best, result["env_runners"].get("episode_return_mean", -math.inf) or -math.inf)
-            if result["training_iteration"] % 15 == 0:
+            if result["training_iteration"] % 5 == 0:  # a run that reached 450 early was checked once
                 a, b = _weights(algo)
                 assert a.keys() == b.keys()
                 differ = [k for k in a if not np.array_equal(a[k], b[k])]
@@ -52,7 +52,8 @@ def test_two_learners_stay_identical_and_learn_cartpole(ray_local):
         assert MetricsTracker().update(result, wall_s=1.0).dropped_steps >= group_dropped
         a, b = _weights(algo)
         assert all(np.array_equal(a[k], b[k]) for k in a)
+        checks += 1
     finally:
         algo.stop()
-    assert checks >= 2 and updates >= 20
+    assert checks >= 3 and updates >= 20
     assert best >= THRESHOLD, f"best mean return {best:.1f} after {steps} steps"
