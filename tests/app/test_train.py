@@ -117,12 +117,15 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     steps_at_checkpoint = int(rows[at - 1]["env_steps"])
     _run(
         ["train", "--env", "CartPole-v1", "--seed", "0", "--resume", str(periodic), "--output", str(second)]
-        + ["--stop-timesteps", str(steps_at_checkpoint + 6000), "--set", *common]
+        + ["--stop-timesteps", str(steps_at_checkpoint + 15_000), "--set", *common]
     )
     resumed = list(csv.DictReader(open(second / "progress.csv")))
-    after = sum(_returns(resumed[:3])) / len(resumed[:3])
-    # within noise of the return around the checkpoint (a fresh policy returns ~22), not a restart
-    assert after > 0.5 * before and after > 50, (before, _returns(resumed))
+    after = sum(_returns(resumed)) / len(resumed)  # ~5 iterations of ~3k steps: one alone swings ×2
+    # the first run's start, as many iterations: the same early-episode bias as the resumed run's start
+    fresh = _returns([r for r in rows if r["episode_return_mean"] != "nan"][: len(resumed)])
+    fresh_mean = sum(fresh) / len(fresh)
+    # within noise of the return around the checkpoint, and well above a fresh start (~22 rising to ~50)
+    assert after > 0.5 * before and after > 1.5 * fresh_mean, (before, fresh, _returns(resumed))
     assert int(resumed[0]["env_steps"]) > steps_at_checkpoint  # the step count continues
     result = json.loads((second / "result.json").read_text())
     this_run = result["env_steps"] - steps_at_checkpoint
