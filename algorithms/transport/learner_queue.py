@@ -2,6 +2,10 @@
 
 ``put`` never blocks the producer (the learner's ``update()``, fed by the env runners): when the
 queue holds ``maxsize`` batches the oldest is evicted and its env steps are counted as dropped.
+With ``wait_while`` given (``learner_queue_full = "wait"``), a full queue makes ``put`` wait for the
+learner instead, as long as ``wait_while()`` holds (the learner thread is alive): every sampled step
+is trained on, and the runners sample no faster than the learner learns (a fixed env-step budget
+then buys the most updates; the driver, and so the next sample request, waits).
 ``get`` blocks on a condition variable (no polling), so an idle learner thread costs no CPU.
 ``on_drop`` is called (under the queue's lock) for each evicted item, so that a consumer that counts
 finished items (IMPALA's aggregation counter) can count an evicted one as finished.
@@ -14,22 +18,33 @@ from collections.abc import Callable
 from typing import Any
 
 
+WAIT_CHECK_S = 1.0  # how often a waiting ``put`` checks ``wait_while`` (a dead consumer never frees a slot)
+
+
 class DropOldestQueue(queue.Queue):
     """``queue.Queue`` whose ``put`` evicts the oldest item instead of blocking when full."""
 
     def __init__(
-        self, maxsize: int, size_of: Callable[[Any], int], on_drop: Callable[[Any], None] | None = None
+        self,
+        maxsize: int,
+        size_of: Callable[[Any], int],
+        on_drop: Callable[[Any], None] | None = None,
+        wait_while: Callable[[], bool] | None = None,
     ) -> None:
         if maxsize < 1:
             raise ValueError(f"learner_queue_size must be >= 1, got {maxsize}")
         super().__init__(maxsize=maxsize)
         self._size_of = size_of
         self._on_drop = on_drop
+        self._wait_while = wait_while
         self.dropped_items = 0
         self.dropped_steps = 0
 
     def put(self, item: Any, block: bool = True, timeout: float | None = None) -> None:
         with self.not_full:
+            if self._wait_while is not None:
+                while self._qsize() >= self.maxsize and self._wait_while():
+                    self.not_full.wait(WAIT_CHECK_S)
             while self.maxsize > 0 and self._qsize() >= self.maxsize:
                 oldest = self._get()
                 self.unfinished_tasks -= 1

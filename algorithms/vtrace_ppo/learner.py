@@ -107,6 +107,7 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
                 maxsize=self.config.learner_queue_size,
                 size_of=lambda item: int(item[0].env_steps()) if isinstance(item, tuple) else 0,
                 on_drop=self._count_dropped_batch_as_done,
+                wait_while=self.learner_thread_alive if self.config.learner_queue_full == "wait" else None,
             )
         )
         super().build()

@@ -120,6 +120,12 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("broadcast_interval", 1, integer(1), "learner updates between weight broadcasts", added=False),
     Setting("learner_queue_size", 1, integer(1), "batches in the learner's drop-oldest in-queue", added=False),
     Setting(
+        "learner_queue_full",
+        "drop_oldest",
+        Allowed("'drop_oldest', 'wait'", lambda v: v in ("drop_oldest", "wait")),
+        "a full in-queue evicts its oldest batch, or the driver waits for the learner (every step trained on)",
+    ),
+    Setting(
         "timeout_s_sampler_manager",
         0.02,
         number(1e-3, 10.0),

@@ -92,3 +92,27 @@ def test_on_drop_sees_each_evicted_item():
     assert dropped == [0, 1, 2]
     assert q.dropped_items == 3 and q.dropped_steps == 3
     assert [q.get(timeout=1) for _ in range(2)] == [3, 4]
+
+
+def test_wait_mode_put_waits_for_the_consumer_and_drops_nothing():
+    q = DropOldestQueue(maxsize=1, size_of=lambda item: 1, wait_while=lambda: True)
+    q.put("first")
+    finished, _ = finishes_within(lambda: q.put("second"), seconds=0.3)
+    assert not finished, "put() on a full queue did not wait in wait mode"
+    assert q.get(timeout=1) == "first"  # frees the slot: the waiting put goes in
+    assert q.get(timeout=DEADLINE_S) == "second"
+    assert q.dropped_items == 0
+
+
+def test_wait_mode_drops_the_oldest_once_the_consumer_is_gone():
+    alive = {"thread": True}
+    q = DropOldestQueue(maxsize=1, size_of=lambda item: 1, wait_while=lambda: alive["thread"])
+    q.put("first")
+    worker = threading.Thread(target=lambda: q.put("second"), daemon=True)
+    worker.start()
+    time.sleep(0.2)
+    assert worker.is_alive()
+    alive["thread"] = False  # the learner thread died: waiting would hang the driver
+    worker.join(timeout=DEADLINE_S + 1.0)
+    assert not worker.is_alive(), "put() kept waiting for a consumer that is gone"
+    assert q.dropped_items == 1 and q.get(timeout=1) == "second"
