@@ -65,13 +65,15 @@ def vtrace(
     values_tp1 = torch.cat([values[1:], bootstrap_value.unsqueeze(0)], dim=0)
     deltas = rhos * (rewards + discounts * values_tp1 - values)
 
-    # Backward recursion: (v_s − V_s) = δ_s + γ_s c_s (v_{s+1} − V_{s+1}).
-    corrections = torch.zeros_like(values)
+    # Backward recursion: (v_s − V_s) = δ_s + γ_s c_s (v_{s+1} − V_{s+1}); one fused op per step
+    # (a learner minibatch is often one or a few rows, so the per-op overhead is the cost).
+    step_deltas, step_decays = deltas.unbind(0), (discounts * cs).unbind(0)
     acc = torch.zeros_like(bootstrap_value)
+    backwards = []
     for t in range(values.shape[0] - 1, -1, -1):
-        acc = deltas[t] + discounts[t] * cs[t] * acc
-        corrections[t] = acc
-    vs = values + corrections
+        acc = torch.addcmul(step_deltas[t], step_decays[t], acc)
+        backwards.append(acc)
+    vs = values + torch.stack(backwards[::-1])
 
     vs_tp1 = torch.cat([vs[1:], bootstrap_value.unsqueeze(0)], dim=0)
     pg_advantages = pg_rhos * (rewards + discounts * vs_tp1 - values)

@@ -17,7 +17,6 @@ import queue
 from collections.abc import Callable
 from typing import Any
 
-
 WAIT_CHECK_S = 1.0  # how often a waiting ``put`` checks ``wait_while`` (a dead consumer never frees a slot)
 
 

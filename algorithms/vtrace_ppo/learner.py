@@ -16,7 +16,7 @@ bootstrap-only step that RLlib appends, ``LOSS_MASK`` = 0 there):
 from __future__ import annotations
 
 import threading
-from typing import Any
+from typing import Any, NamedTuple
 
 import torch
 from ray.rllib.algorithms.impala.impala_learner import IMPALALearner
@@ -37,13 +37,26 @@ from algorithms.ops.losses import (
     value_loss,
 )
 from algorithms.ops.popart import PopArt
-from algorithms.ops.vtrace import vtrace
+from algorithms.ops.vtrace import VTraceReturns, vtrace
 from algorithms.rllib_compat import IMPALALearnerInternals, make_time_major
 from algorithms.transport.learner_queue import DropOldestQueue
 
 PROX_LOGP = "prox_logp"
 POLICY_LAG = "policy_lag"
 FRESH = "fresh"
+# With shuffle_batch_per_epoch: the V-trace targets and the batch-start values, per step.
+VS_TARGET = "vtrace_vs"
+PG_ADVANTAGE = "vtrace_pg_advantage"
+VALUE_AT_START = "value_at_batch_start"
+
+
+class _Targets(NamedTuple):
+    """V-trace returns and the time-major mask, step weights and values they were computed with."""
+
+    vtrace: VTraceReturns
+    mask: torch.Tensor
+    weights: torch.Tensor
+    values: torch.Tensor
 
 
 class InProcessEpisodes(list):
@@ -118,6 +131,18 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
         self._batch_stats: dict[str, BatchStatistics] = {}
         self._queue_dropped_logged = 0
 
+    @override(TorchLearner)
+    def configure_optimizers_for_module(self, module_id: str, config: Any = None) -> None:
+        """RLlib's Adam, with the multi-tensor (``foreach``) step also on CPU, where torch would loop
+        over the parameters in Python (a third of the step's cost for these small networks)."""
+        params = self.get_parameters(self._module[module_id])
+        self.register_optimizer(
+            module_id=module_id,
+            optimizer=torch.optim.Adam(params, foreach=True),
+            params=params,
+            lr_or_lr_schedule=config.lr,
+        )
+
     def _count_dropped_batch_as_done(self, item: Any) -> None:
         """An evicted batch never reaches the learner thread: the thread counts it after its next update
         (``fold_dropped_batches``)."""
@@ -157,6 +182,14 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
         fresh = mask if cfg.max_policy_lag is None else mask & (lag <= cfg.max_policy_lag)
         b[POLICY_LAG] = lag
         b[FRESH] = fresh.float()
+        if cfg.shuffle_batch_per_epoch:
+            # Targets once, from the batch-start critic (as PPO's GAE from the rollout's values); then the
+            # steps no longer need their trajectory order, and are shuffled (RLlib reshuffles every pass).
+            targets = self._vtrace_targets(module, cfg, b, module.compute_normalized_values(b[Columns.OBS]))
+            flat = lambda x: x.transpose(0, 1).reshape(-1)  # noqa: E731  (time-major [T, B] → the batch's rows)
+            b[VS_TARGET], b[PG_ADVANTAGE] = flat(targets.vtrace.vs), flat(targets.vtrace.pg_advantages)
+            b[VALUE_AT_START], b[FRESH] = flat(targets.values), flat(targets.weights)
+            b.shuffle()
         real = lag[mask]
         stale_steps = int(mask.sum() - fresh.sum())
         self.metrics.log_value((mid, "policy_lag_mean"), real.mean() if real.numel() else 0.0, window=1)
@@ -172,41 +205,29 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
     @override(Learner)
     def compute_loss_for_module(self, *, module_id: str, config, batch: dict, fwd_out: dict) -> torch.Tensor:
         module = self.module[module_id].unwrapped()
-        T = config.get_rollout_fragment_length()
-
-        def tm(x: torch.Tensor) -> torch.Tensor:
-            return make_time_major(x, trajectory_len=T, recurrent_seq_len=None)
-
-        mask = tm(batch[Columns.LOSS_MASK].float())
-        weights = tm(batch[FRESH])
-        # The last time-major step has no successor in this (mini)batch: its bootstrap value would be
-        # arbitrary, so it is treated like a bootstrap-only step (the step before still uses its V).
-        mask[-1, -1] = 0.0
-        weights = weights * mask
         dist = module.get_train_action_dist_cls().from_logits(fwd_out[Columns.ACTION_DIST_INPUTS])
+        mu, sigma = module.value_mean, module.value_std
+        if config.shuffle_batch_per_epoch:  # single steps; the targets were computed before the passes
+
+            def tm(x: torch.Tensor) -> torch.Tensor:
+                return x
+
+            mask, weights = batch[Columns.LOSS_MASK].float(), batch[FRESH]
+            vt = VTraceReturns(vs=batch[VS_TARGET], pg_advantages=batch[PG_ADVANTAGE])
+            values = batch[VALUE_AT_START]
+            v_norm = fwd_out[Columns.VF_PREDS]
+        else:
+            T = config.get_rollout_fragment_length()
+
+            def tm(x: torch.Tensor) -> torch.Tensor:
+                return make_time_major(x, trajectory_len=T, recurrent_seq_len=None)
+
+            v_norm = tm(fwd_out[Columns.VF_PREDS])  # critic output, normalised units
+            targets = self._vtrace_targets(module, config, batch, fwd_out[Columns.VF_PREDS])
+            vt, mask, weights, values = targets.vtrace, targets.mask, targets.weights, targets.values
         logp = tm(dist.logp(batch[Columns.ACTIONS]))
         prox_logp = tm(batch[PROX_LOGP])
         behaviour_logp = tm(batch[Columns.ACTION_LOGP])
-
-        v_norm = tm(fwd_out[Columns.VF_PREDS])  # critic output, normalised units
-        mu, sigma = module.value_mean, module.value_std
-        values = (sigma * v_norm + mu).detach()
-        bootstrap = torch.cat([values[0][1:], values[0][:1]])  # first value of the next row
-        discounts = config.gamma * (1.0 - tm(batch[Columns.TERMINATEDS].float())) * mask
-
-        vt = vtrace(
-            behaviour_logp,
-            prox_logp,
-            tm(batch[Columns.REWARDS].float()),
-            values,
-            bootstrap,
-            discounts,
-            clip_rho_threshold=config.vtrace_clip_rho_threshold,
-            clip_c_threshold=config.vtrace_clip_c_threshold,
-            clip_pg_rho_threshold=config.vtrace_clip_pg_rho_threshold,
-            lambda_=config.lambda_,
-            mask=mask,
-        )
         advantages = vt.pg_advantages
         if config.normalize_advantages:
             advantages = normalize_advantages(advantages, weights)
@@ -248,6 +269,39 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
         )
         return total
 
+    @torch.no_grad()
+    def _vtrace_targets(self, module: Any, config: Any, batch: dict, v_norm: torch.Tensor) -> _Targets:
+        """V-trace (target ``π_prox``, behaviour ``μ``) over the batch's time-major rows, from the critic's
+        normalised outputs ``v_norm`` (``[B·T]``): values ``V = σ v_φ + μ_V``, each row bootstrapped from
+        the first value of the next."""
+        T = config.get_rollout_fragment_length()
+
+        def tm(x: torch.Tensor) -> torch.Tensor:
+            return make_time_major(x, trajectory_len=T, recurrent_seq_len=None)
+
+        mask = tm(batch[Columns.LOSS_MASK].float())
+        # The last time-major step has no successor in this (mini)batch: its bootstrap value would be
+        # arbitrary, so it is treated like a bootstrap-only step (the step before still uses its V).
+        mask[-1, -1] = 0.0
+        weights = tm(batch[FRESH]) * mask
+        values = module.value_std * tm(v_norm) + module.value_mean
+        bootstrap = torch.cat([values[0][1:], values[0][:1]])  # first value of the next row
+        discounts = config.gamma * (1.0 - tm(batch[Columns.TERMINATEDS].float())) * mask
+        vt = vtrace(
+            tm(batch[Columns.ACTION_LOGP]),
+            tm(batch[PROX_LOGP]),
+            tm(batch[Columns.REWARDS].float()),
+            values,
+            bootstrap,
+            discounts,
+            clip_rho_threshold=config.vtrace_clip_rho_threshold,
+            clip_c_threshold=config.vtrace_clip_c_threshold,
+            clip_pg_rho_threshold=config.vtrace_clip_pg_rho_threshold,
+            lambda_=config.lambda_,
+            mask=mask,
+        )
+        return _Targets(vtrace=vt, mask=mask, weights=weights, values=values)
+
     # --- per batch, after the passes ------------------------------------------------------------
     @override(Learner)
     def after_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
@@ -279,7 +333,8 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
         them and step anyway, which moves Adam's moments and the weights on a poisoned batch. With
         several learners the gradients are all-reduced first, so every rank skips the same step."""
         grads = [g for g in gradients_dict.values() if g is not None]
-        if grads and not bool(torch.stack([torch.isfinite(g).all() for g in grads]).all()):
+        # one fused norm over all gradients: it is non-finite iff some entry is (or it overflows float)
+        if grads and not bool(torch.isfinite(torch.nn.utils.get_total_norm(grads))):
             self.metrics.log_value((ALL_MODULES, "num_updates_skipped_non_finite"), 1, reduce="lifetime_sum")
             return
         super().apply_gradients(gradients_dict)

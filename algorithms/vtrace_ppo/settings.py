@@ -101,8 +101,16 @@ SETTINGS: tuple[Setting, ...] = (
         "minibatch_size",
         None,
         "None (whole batch per pass) or a multiple of rollout_fragment_length up to "
-        "train_batch_size_per_learner (checked in validate)",
-        "rows per gradient step",
+        "train_batch_size_per_learner; with shuffle_batch_per_epoch any int in [1, train_batch_size_per_learner]",
+        "steps per gradient step",
+        added=False,
+    ),
+    Setting(
+        "shuffle_batch_per_epoch",
+        False,
+        BOOL,
+        "True: V-trace targets once per batch, then minibatches of single steps, reshuffled every pass "
+        "(PPO's scheme); False: minibatches of whole rows, targets from the current critic per minibatch",
         added=False,
     ),
     Setting("vf_loss_coeff", 0.5, number(0.0, 1e6), "c_V, weight of the value loss", added=False),
@@ -227,8 +235,6 @@ UNUSED_INHERITED: dict[str, Any] = {
     "epsilon": 0.1,
     "_lr_vf": 0.0005,
     "learner_queue_timeout": 300,
-    # Shuffling rows between passes would break the time-major trajectory layout V-trace needs.
-    "shuffle_batch_per_epoch": False,
 }
 
 

@@ -101,7 +101,15 @@ class VTracePPOConfig(IMPALAConfig):
 
     @override(IMPALAConfig)
     def validate(self) -> None:
-        super().validate()
+        if self.shuffle_batch_per_epoch is True:
+            # IMPALA's check wants minibatches of whole rows; single shuffled steps need none (checked below).
+            minibatch_size, self.minibatch_size = self.minibatch_size, None
+            try:
+                super().validate()
+            finally:
+                self.minibatch_size = minibatch_size
+        else:
+            super().validate()
         for setting in SETTINGS:
             error = setting.error(getattr(self, setting.name))
             if error is not None:
@@ -110,7 +118,17 @@ class VTracePPOConfig(IMPALAConfig):
                     error = f"sample_queue is a {kind}; allowed values: {setting.allowed_text}"
                 raise ValueError(error)
         T = self.get_rollout_fragment_length() if self.rollout_fragment_length != "auto" else None
-        if self.minibatch_size is not None and not (
+        if self.shuffle_batch_per_epoch:
+            if not (
+                isinstance(self.minibatch_size, int)
+                and not isinstance(self.minibatch_size, bool)
+                and 1 <= self.minibatch_size <= self.train_batch_size_per_learner
+            ):
+                raise ValueError(
+                    f"minibatch_size = {self.minibatch_size!r}; allowed values with shuffle_batch_per_epoch: an "
+                    f"int in [1, train_batch_size_per_learner ({self.train_batch_size_per_learner})]"
+                )
+        elif self.minibatch_size is not None and not (
             isinstance(self.minibatch_size, int)
             and T
             and self.minibatch_size % T == 0

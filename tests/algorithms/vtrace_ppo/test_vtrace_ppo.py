@@ -286,6 +286,18 @@ def test_minibatches_of_whole_rows_train(ray_local):
         algo.stop()
 
 
+def test_shuffled_single_step_minibatches_train(ray_local):
+    """shuffle_batch_per_epoch: targets once per batch, minibatches of any size (not whole rows)."""
+    algo = small_config(shuffle_batch_per_epoch=True, minibatch_size=50, num_epochs=3).build_algo()
+    try:
+        result = train_until(algo, lambda r: "policy_loss" in learner(r))
+        stats = learner(result)
+        assert np.isfinite(stats["policy_loss"]) and np.isfinite(stats["vf_loss"])
+        assert -1.0 <= stats["explained_variance"] <= 1.0 and 0.0 < stats["rho_mean"] <= 2.0
+    finally:
+        algo.stop()
+
+
 @pytest.mark.slow
 def test_kl_penalty_coefficient_adapts(ray_local):
     algo = small_config(use_kl_loss=True, kl_coeff=0.2, kl_target=1e-6).build_algo()
