@@ -2,10 +2,11 @@
 
 ``put`` never blocks the producer (the learner's ``update()``, fed by the env runners): when the
 queue holds ``maxsize`` batches the oldest is evicted and its env steps are counted as dropped.
-With ``wait_while`` given (``learner_queue_full = "wait"``), a full queue makes ``put`` wait for the
-learner instead, as long as ``wait_while()`` holds (the learner thread is alive): every sampled step
-is trained on, and the runners sample no faster than the learner learns (a fixed env-step budget
-then buys the most updates; the driver, and so the next sample request, waits).
+With ``wait_while`` given (``learner_queue_full = "wait"``), a blocking ``put`` first waits until the
+consumer has finished every item it was given (``task_done``), as long as ``wait_while()`` holds (the
+learner thread is alive): every sampled step is trained on, the runners sample no faster than the
+learner learns, and a batch reaches the learner sampled with the weights of one update before its π_prox
+(a queued batch would add an update of lag; with drop-oldest the lag is as low, but steps are dropped).
 ``get`` blocks on a condition variable (no polling), so an idle learner thread costs no CPU.
 ``on_drop`` is called (under the queue's lock) for each evicted item, so that a consumer that counts
 finished items (IMPALA's aggregation counter) can count an evicted one as finished.
@@ -17,7 +18,7 @@ import queue
 from collections.abc import Callable
 from typing import Any
 
-WAIT_CHECK_S = 1.0  # how often a waiting ``put`` checks ``wait_while`` (a dead consumer never frees a slot)
+WAIT_CHECK_S = 1.0  # how often a waiting ``put`` checks ``wait_while`` (a dead consumer never finishes)
 
 
 class DropOldestQueue(queue.Queue):
@@ -41,9 +42,9 @@ class DropOldestQueue(queue.Queue):
 
     def put(self, item: Any, block: bool = True, timeout: float | None = None) -> None:
         with self.not_full:
-            if self._wait_while is not None:
-                while self._qsize() >= self.maxsize and self._wait_while():
-                    self.not_full.wait(WAIT_CHECK_S)
+            if self._wait_while is not None and block:
+                while self.unfinished_tasks > 0 and self._wait_while():
+                    self.all_tasks_done.wait(WAIT_CHECK_S)  # the same lock as not_full; task_done notifies
             while self.maxsize > 0 and self._qsize() >= self.maxsize:
                 oldest = self._get()
                 self.unfinished_tasks -= 1

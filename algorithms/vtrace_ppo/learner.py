@@ -135,7 +135,7 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
     def configure_optimizers_for_module(self, module_id: str, config: Any = None) -> None:
         """RLlib's Adam, with the multi-tensor (``foreach``) step also on CPU, where torch would loop
         over the parameters in Python (a third of the step's cost for these small networks)."""
-        params = self.get_parameters(self._module[module_id])
+        params = self.get_parameters(self.module[module_id])
         self.register_optimizer(
             module_id=module_id,
             optimizer=torch.optim.Adam(params, foreach=True),

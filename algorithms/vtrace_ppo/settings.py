@@ -131,7 +131,8 @@ SETTINGS: tuple[Setting, ...] = (
         "learner_queue_full",
         "drop_oldest",
         Allowed("'drop_oldest', 'wait'", lambda v: v in ("drop_oldest", "wait")),
-        "a full in-queue evicts its oldest batch, or the driver waits for the learner (every step trained on)",
+        "a full in-queue evicts its oldest batch, or the driver waits until the learner has finished its "
+        "batches (every step trained on; policy lag about one update)",
     ),
     Setting(
         "timeout_s_sampler_manager",

@@ -94,14 +94,19 @@ def test_on_drop_sees_each_evicted_item():
     assert [q.get(timeout=1) for _ in range(2)] == [3, 4]
 
 
-def test_wait_mode_put_waits_for_the_consumer_and_drops_nothing():
-    q = DropOldestQueue(maxsize=1, size_of=lambda item: 1, wait_while=lambda: True)
+def test_wait_mode_put_waits_until_the_consumer_finished_and_drops_nothing():
+    q = DropOldestQueue(maxsize=4, size_of=lambda item: 1, wait_while=lambda: True)
     q.put("first")
     finished, _ = finishes_within(lambda: q.put("second"), seconds=0.3)
-    assert not finished, "put() on a full queue did not wait in wait mode"
-    assert q.get(timeout=1) == "first"  # frees the slot: the waiting put goes in
+    assert not finished, "put() did not wait for the consumer in wait mode (room in the queue is not enough)"
+    assert q.get(timeout=1) == "first"
+    time.sleep(0.1)
+    assert q.empty(), "put() went on before the consumer had finished its item"
+    q.task_done()  # the learner finished "first": the waiting put goes in
     assert q.get(timeout=DEADLINE_S) == "second"
     assert q.dropped_items == 0
+    finished, _ = finishes_within(lambda: q.put("stop", block=False))  # IMPALA's stop: put_nowait
+    assert finished, "a non-blocking put waited"
 
 
 def test_wait_mode_drops_the_oldest_once_the_consumer_is_gone():
