@@ -4,9 +4,9 @@
 queue holds ``maxsize`` batches the oldest is evicted and its env steps are counted as dropped.
 With ``wait_while`` given (``learner_queue_full = "wait"``), a blocking ``put`` first waits until the
 consumer has finished every item it was given (``task_done``), as long as ``wait_while()`` holds (the
-learner thread is alive): every sampled step is trained on, the runners sample no faster than the
-learner learns, and a batch reaches the learner sampled with the weights of one update before its π_prox
-(a queued batch would add an update of lag; with drop-oldest the lag is as low, but steps are dropped).
+learner thread is alive): every sampled step is trained on, and the runners sample no faster than the
+learner learns (no batch waits in the queue on top of the one in training; the policy lag stays that of
+the driver's weight broadcast, as with drop-oldest).
 ``get`` blocks on a condition variable (no polling), so an idle learner thread costs no CPU.
 ``on_drop`` is called (under the queue's lock) for each evicted item, so that a consumer that counts
 finished items (IMPALA's aggregation counter) can count an evicted one as finished.

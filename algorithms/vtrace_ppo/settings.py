@@ -132,7 +132,8 @@ SETTINGS: tuple[Setting, ...] = (
         "drop_oldest",
         Allowed("'drop_oldest', 'wait'", lambda v: v in ("drop_oldest", "wait")),
         "a full in-queue evicts its oldest batch, or the driver waits until the learner has finished its "
-        "batches (every step trained on; policy lag about one update)",
+        "batches (every step trained on; with remote learners RLlib's LearnerGroup still drops beyond "
+        "max_requests_in_flight_per_learner)",
     ),
     Setting(
         "timeout_s_sampler_manager",
