@@ -35,7 +35,7 @@ train: system-deps $(STAMP)
 test: system-deps $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=20
 
 # The suite minus the learning runs (tests marked `slow`): a few minutes on a 2-core machine.
 test-fast: system-deps $(STAMP)

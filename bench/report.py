@@ -124,6 +124,45 @@ def learning_table() -> str:
     return "\n".join(lines)
 
 
+# Figures at 1M env steps to read beside ours: published (mean ± std over seeds), and the Sample Factory run
+# of the issue that asked for this table (its own MuJoCo defaults, 2 workers × 8 envs).
+PUBLISHED = {
+    "Hopper-v5": "CleanRL PPO (v4): 2,383 ± 272; Sample Factory 2.1.1 (v4, 1 seed, this machine): 938",
+    "Ant-v5": "SB3 rl-zoo tuned PPO (v4): 1,327 ± 452; Sample Factory 2.1.1 (v4, 1 seed, this machine): 960",
+}
+
+
+def learning_summary_table() -> str:
+    """Per env and system over the seeds run: the mean ± std of the final and the best return, mean wall s."""
+    data = _results("learning.json")
+    groups: dict[tuple[str, str], list[dict[str, Any]]] = {}
+    for r in data["results"]:
+        groups.setdefault((r["env"], r["system"]), []).append(r)
+
+    def mean_std(xs: list[float]) -> str:
+        m = sum(xs) / len(xs)
+        if len(xs) == 1:
+            return f"{m:,.0f}"
+        sd = (sum((x - m) ** 2 for x in xs) / (len(xs) - 1)) ** 0.5
+        return f"{m:,.0f} ± {sd:,.0f}"
+
+    lines = [
+        "| env | system | seeds | final return | best return | wall s | published |",
+        "| --- | --- | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for (env, system), rows in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] != "VTracePPO")):
+        finals = [r["final_return"] for r in rows if r["final_return"] is not None]
+        bests = [r["best_return"] for r in rows if r["best_return"] is not None]
+        if not finals:
+            continue
+        wall = sum(r["wall_s"] for r in rows) / len(rows)
+        lines.append(
+            f"| {env} | {system} | {len(rows)} | {mean_std(finals)} | {mean_std(bests)} | {wall:,.0f} | "
+            f"{PUBLISHED.get(env, '')} |"
+        )
+    return "\n".join(lines)
+
+
 def spider_speed_table() -> str:
     data = _results("spider_speed.json")
     lines = ["| checkpoint | env steps | forward speed (m/s) | falls | return |", "| --- | ---: | ---: | ---: | ---: |"]
@@ -286,6 +325,7 @@ REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("environments.md", "env-speed"): env_speed_table,
     ("benchmarks.md", "throughput"): throughput_table,
     ("benchmarks.md", "learning"): learning_table,
+    ("benchmarks.md", "learning-summary"): learning_summary_table,
     ("benchmarks.md", "spider-speed"): spider_speed_table,
     ("benchmarks.md", "serve-latency"): serve_latency_table,
     ("benchmarks.md", "driving-table"): driving_table,
