@@ -8,7 +8,9 @@ bootstrap-only step that RLlib appends, ``LOSS_MASK`` = 0 there):
    older than ``max_policy_lag`` get weight 0 and are counted as dropped.
 2. Each of ``num_epochs`` passes: V-trace (``algorithms.ops.vtrace``) with target ``π_prox``, behaviour
    ``μ``, values ``V = σ v_φ + μ_V``; loss ``algorithms.ops.losses`` (clipped surrogate on the
-   (normalised) ``A^pg``, value loss on PopArt-normalised ``v_s``, entropy bonus, optional KL).
+   (normalised) ``A^pg``, value loss on PopArt-normalised ``v_s``, entropy bonus, optional KL). With
+   ``shuffle_batch_per_epoch`` V-trace runs once in step 1 (batch-start critic) and the passes take
+   minibatches of shuffled single steps.
 3. After the update: PopArt statistics move toward the batch's ``v_s`` (outputs preserved), and the
    KL coefficient adapts toward ``kl_target``.
 """
@@ -133,8 +135,8 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
 
     @override(TorchLearner)
     def configure_optimizers_for_module(self, module_id: str, config: Any = None) -> None:
-        """RLlib's Adam, with the multi-tensor (``foreach``) step also on CPU, where torch would loop
-        over the parameters in Python (a third of the step's cost for these small networks)."""
+        """RLlib's Adam, with the multi-tensor (``foreach``) step also on CPU, where torch would otherwise
+        loop over the parameters in Python (per-tensor overhead dominates these small networks' steps)."""
         params = self.get_parameters(self.module[module_id])
         self.register_optimizer(
             module_id=module_id,
