@@ -27,7 +27,15 @@ def main() -> None:
         )
         algo = experiment.build_config().build_algo()
         try:
-            results = [algo.train() for _ in range(8)]
+            # Until 2,000+ env steps and a learner update, or 60 iterations: a loaded machine can take
+            # several (short) iterations before the worker node's runners return their first samples.
+            results = []
+            while len(results) < 60:
+                results.append(algo.train())
+                sampled = results[-1]["env_runners"].get("num_env_steps_sampled_lifetime", 0)
+                updated = "learners" in results[-1]
+                if len(results) >= 8 and sampled > 2000 and updated:
+                    break
             runner_nodes = algo.env_runner_group.foreach_env_runner(
                 lambda runner: ray.get_runtime_context().get_node_id(), local_env_runner=False
             )
