@@ -70,7 +70,8 @@ DEFAULT_REWARD_WEIGHTS: dict[str, float] = {
     "collision": 200.0,
     "road_departure": 200.0,
     "offroad": 2.0,
-    "headway": 1.0,
+    "headway": 0.0,
+    "safe_distance": 1.0,
     "speeding": 2.0,  # > progress's 1.0: above the limit each m/s costs more than it earns
     "unsignalled_lane_change": 0.5,
     "jerk": 0.02,
@@ -92,7 +93,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "policy_frequency": 10,
     "lidar": True,
     "lidar_beams": 128,  # 2.8° apart; at 32 (11.25°) cars in the next lane beyond ~20 m fell between beams
-    "lidar_range": 60.0,
+    "lidar_range": 200.0,
     "camera": False,
     "camera_size": 64,
     "camera_stack": 4,
@@ -115,7 +116,8 @@ _RANGES = {
     "stalled_vehicles": (0, 10, True),
     "pedestrians": (0, 10, True),
 }
-EGO_SIZE = 8
+EGO_SIZE = 9
+RSS_RESPONSE_S = 0.5  # ρ: the response time the safe_distance term allows before braking
 
 
 def _as_range(key: str, value: Any) -> tuple[float, float]:
@@ -360,8 +362,8 @@ class DrivingEnv(AbstractEnv):
             if driver is not self.vehicle and driver.position[0] < ego_x - 80.0:
                 self._spawn_driver(ego_x + 250.0, ego_x + 350.0, driver)
 
-    def _time_headway(self, lane: int) -> float:
-        """Bumper-to-bumper gap to the leader in ``lane`` ÷ the ego's speed (at least 1 m/s); inf if none."""
+    def _leader(self, lane: int) -> tuple[Any, float] | None:
+        """The nearest object ahead in ``lane`` (car, stalled car or pedestrian) and the bumper-to-bumper gap."""
         ego = self.vehicle
         x, y = float(ego.position[0]), LANE_WIDTH * lane
         ahead = [
@@ -370,10 +372,30 @@ class DrivingEnv(AbstractEnv):
             if o is not ego and o.position[0] > x and abs(o.position[1] - y) <= LANE_WIDTH / 2 + 1.0
         ]
         if not ahead:
-            return float("inf")
+            return None
         front = min(ahead, key=lambda o: o.position[0])
-        gap = float(front.position[0]) - x - (ego.LENGTH + front.LENGTH) / 2.0
-        return max(gap, 0.0) / max(float(ego.speed), 1.0)
+        return front, max(float(front.position[0]) - x - (ego.LENGTH + front.LENGTH) / 2.0, 0.0)
+
+    def _time_headway(self, lane: int) -> float:
+        """Gap to the leader in ``lane`` ÷ the ego's speed (at least 1 m/s); inf if none."""
+        leader = self._leader(lane)
+        return float("inf") if leader is None else leader[1] / max(float(self.vehicle.speed), 1.0)
+
+    def _rss_distance(self, lane: int) -> tuple[float, float]:
+        """(gap, RSS safe distance) to the leader in ``lane``; (inf, 0) if none. The safe longitudinal
+        distance of RSS (Shalev-Shwartz et al. 2017, Def. 1), with both cars braking at this road's μ·b_max:
+        ``d = [v ρ + ½ a ρ² + (v + ρ a)² ÷ (2 μ b) − v_f² ÷ (2 μ b)]₊``, ρ = ``RSS_RESPONSE_S``, a = μ·a_max."""
+        leader = self._leader(lane)
+        if leader is None:
+            return float("inf"), 0.0
+        front, gap = leader
+        mu, rho = self.friction, RSS_RESPONSE_S
+        v, v_front = float(self.vehicle.speed), max(float(getattr(front, "speed", 0.0)), 0.0)
+        if isinstance(front, Pedestrian):
+            v_front = 0.0  # crossing, not moving along the lane
+        a, b = mu * self.cfg["max_acceleration"], mu * self.cfg["max_braking"]
+        d = v * rho + 0.5 * a * rho**2 + ((v + rho * a) ** 2 - v_front**2) / (2.0 * b)
+        return gap, max(d, 0.0)
 
     def _off_road_by(self) -> float:
         y = self.vehicle.position[1]
@@ -386,6 +408,7 @@ class DrivingEnv(AbstractEnv):
         self.ego_lane = lane
         unsignalled = self.cfg["discrete_controls"] and lane_change != 0 and np.sign(lane_change) != signal
         lateral = ego.speed**2 * np.tan(delta) / ego.LENGTH
+        gap, rss = self._rss_distance(lane)
         return {
             "progress": (float(ego.position[0]) - x_before) / (self.speed_limit * dt),
             "arrival": float(float(ego.position[0]) - self.start_x >= self.cfg["destination_m"]),
@@ -393,6 +416,7 @@ class DrivingEnv(AbstractEnv):
             "road_departure": -float(self._off_road_by() > 2.0),
             "offroad": -float(self._off_road_by() > 0.0),
             "headway": -max(0.0, 1.0 - self._time_headway(lane) / 1.0),
+            "safe_distance": -max(0.0, 1.0 - gap / rss) if rss > 0.0 else 0.0,
             "speeding": -max(0.0, ego.speed / self.speed_limit - 1.0),
             "unsignalled_lane_change": -float(unsignalled),
             "jerk": -((((accel - self.last_accel) / dt) / 10.0) ** 2),
@@ -424,6 +448,7 @@ class DrivingEnv(AbstractEnv):
             np.sin(ego.heading),
             np.cos(ego.heading),
             (ego.position[1] - LANE_WIDTH * lane) / (LANE_WIDTH / 2),
+            self.friction,
             *self.last_controls,
         ]
         if cfg["discrete_controls"]:

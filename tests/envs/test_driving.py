@@ -132,7 +132,10 @@ def test_leaving_the_road_is_penalised_then_terminal():
 
 
 def test_headway_costs_closing_in_on_the_leader_and_nothing_on_an_empty_lane():
-    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, lanes_count=2, speed_limit=30.0)
+    weights = {"headway": 1.0}
+    env = DrivingEnv(
+        traffic_density=0.0, stalled_vehicles=0, pedestrians=0, lanes_count=2, speed_limit=30.0, reward_weights=weights
+    )
     env.reset(seed=0)
     _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0]))
     assert info["reward_terms"]["headway"] == 0.0
@@ -140,8 +143,41 @@ def test_headway_costs_closing_in_on_the_leader_and_nothing_on_an_empty_lane():
     env.road.objects.append(StalledVehicle(env.road, ego.position + np.array([15.0, 0.0]), 0.0, 0.0))
     _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0]))
     gap = env.road.objects[-1].position[0] - ego.position[0] - ego.LENGTH  # both 5 m long
-    expected = -max(0.0, 1.0 - gap / ego.speed) * DEFAULT_REWARD_WEIGHTS["headway"]
+    expected = -max(0.0, 1.0 - gap / ego.speed)
     assert expected < -0.1 and info["reward_terms"]["headway"] == pytest.approx(expected)
+
+
+def rss_distance(v: float, v_front: float, mu: float, env: DrivingEnv) -> float:
+    """RSS's safe longitudinal distance, written out independently of the env's helper."""
+    rho, a, b = 0.5, mu * env.cfg["max_acceleration"], mu * env.cfg["max_braking"]
+    return max(0.0, v * rho + a * rho**2 / 2 + (v + rho * a) ** 2 / (2 * b) - v_front**2 / (2 * b))
+
+
+@pytest.mark.parametrize("friction", [0.5, 1.0])
+def test_safe_distance_costs_a_gap_below_the_rss_distance_and_grows_as_grip_falls(friction):
+    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, lanes_count=2, friction=friction)
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0]))
+    assert info["reward_terms"]["safe_distance"] == 0.0  # nobody ahead
+    ego = env.vehicle
+    env.road.objects.append(StalledVehicle(env.road, ego.position + np.array([40.0, 0.0]), 0.0, 0.0))
+    _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0]))
+    gap = env.road.objects[-1].position[0] - ego.position[0] - ego.LENGTH
+    expected = -max(0.0, 1.0 - gap / rss_distance(ego.speed, 0.0, friction, env))
+    assert expected < 0.0 and info["reward_terms"]["safe_distance"] == pytest.approx(expected)
+    assert env.observation_space.contains(env._observe()) and env._observe()["ego"][5] == pytest.approx(friction)
+
+
+def test_safe_distance_is_free_behind_a_leader_at_the_same_speed_beyond_the_response_gap():
+    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, lanes_count=2, friction=1.0)
+    env.reset(seed=0)
+    ego = env.vehicle
+    need = rss_distance(ego.speed, ego.speed, 1.0, env)
+    assert need < ego.speed  # under a 1 s headway: following at the same speed is cheap
+    leader = StalledVehicle(env.road, ego.position + np.array([need + 10.0, 0.0]), 0.0, ego.speed)
+    env.road.objects.append(leader)
+    gap, rss = env._rss_distance(0 if ego.position[1] < 2 else 1)
+    assert rss == pytest.approx(need) and gap > rss
 
 
 def test_stalled_vehicles_start_beyond_the_braking_distance():
