@@ -211,7 +211,11 @@ def build_parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("evaluate", help="evaluate a checkpoint", epilog=EVALUATE_EXAMPLES, formatter_class=raw)
     source = e.add_mutually_exclusive_group(required=True)
-    source.add_argument("--checkpoint", type=Path, help="checkpoint directory written by drover train")
+    source.add_argument(
+        "--checkpoint",
+        type=Path,
+        help="checkpoint directory written by drover train, or a model directory (DIR/policy.onnx + sidecar)",
+    )
     source.add_argument(
         "--policy",
         type=_policy,
@@ -335,12 +339,17 @@ def main(argv: list[str] | None = None) -> int:
             )
         elif args.command == "evaluate":
             from app.evaluate import evaluate, format_report
-            from app.policy.export import check_checkpoint
+            from app.policy.export import check_checkpoint, shipped_policy
 
-            if args.checkpoint is not None:
+            shipped = shipped_policy(args.checkpoint) if args.checkpoint is not None else None
+            if shipped is not None:  # a model directory: its exported policy; the report goes under runs/
+                args.checkpoint, args.policy = None, shipped
+            elif args.checkpoint is not None:
                 check_checkpoint(args.checkpoint)
             env_overrides = _env_overrides(args.set)
-            if isinstance(args.policy, str):
+            if shipped is not None:
+                output = args.output or Path("runs") / f"evaluate-{shipped.parent.name}" / "evaluation.json"
+            elif isinstance(args.policy, str):
                 output = args.output or Path("runs") / f"evaluate-{args.policy}" / "evaluation.json"
             else:
                 output = args.output or (args.checkpoint or args.policy).parent / "evaluation.json"

@@ -1,19 +1,22 @@
 """Driving-v0 evaluation figures: safety, speed, rule-keeping and comfort, overall and by scenario kind.
 
 Per episode (from the env's ``info`` dicts; the scenario from the reset ``info``):
-- ``crashed``, ``offroad`` (any step with a wheel off the road), ``distance_m``;
+- ``crashed``, ``hit`` (what was hit and where, as the env's ``info["hit"]``: ``car/front``,
+  ``stalled car/side``, …), ``offroad`` (any step with a wheel off the road), ``distance_m``;
 - ``speed_fraction``: the mean over steps of speed ÷ the scenario's speed limit;
 - ``lane_changes``, ``unsignalled_lane_changes`` (counted by the env only with ``discrete_controls``, whose
   action has a turn signal) and ``speeding_onsets`` (steps where the ego starts exceeding the limit);
 - ``jerk_rms``: √(mean over steps of ȧ²), ȧ the change of the commanded acceleration per second (m/s³).
 
 Aggregates: rates over episodes (collision, off-road), counts per km and per 100 km over the distance
-driven, means over episodes; ``by_scenario`` the same for each kind of :data:`SCENARIO_KINDS`.
+driven, means over episodes, ``collisions_by_hit`` (count per ``hit``); ``by_scenario`` the same for each
+kind of :data:`SCENARIO_KINDS`.
 """
 
 from __future__ import annotations
 
 import math
+from collections import Counter
 from typing import Any
 
 import numpy as np
@@ -52,6 +55,7 @@ class DrivingEpisode:
         self.lane: int | None = None
         self.was_speeding = self.crashed = self.offroad = False
         self.distance = 0.0
+        self.hit: str | None = None
 
     def step(self, info: dict[str, Any]) -> None:
         self.steps += 1
@@ -67,6 +71,7 @@ class DrivingEpisode:
         self.lane_changes += int(self.lane is not None and lane != self.lane)
         self.lane = lane
         self.crashed |= bool(info.get("crashed", False))
+        self.hit = info.get("hit") or self.hit
         self.offroad |= bool(info.get("offroad", False))
         self.distance = float(info.get("distance", self.distance))
 
@@ -75,6 +80,7 @@ class DrivingEpisode:
         kinds = [kind for kind, test in SCENARIO_KINDS.items() if self.scenario and test(self.scenario)]
         return {
             "crashed": self.crashed,
+            "hit": self.hit,
             "offroad": self.offroad,
             "distance_m": self.distance,
             "mean_speed": self.speed_sum / n,
@@ -111,6 +117,7 @@ def figures(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         "speeding_onsets_per_km": _per_km(sum(e["speeding_onsets"] for e in episodes), km),
         "violations_per_km": _per_km(sum(e["violations"] for e in episodes), km),
         "jerk_rms_mean": float(np.mean([e["jerk_rms"] for e in episodes])),
+        "collisions_by_hit": dict(Counter(e["hit"] for e in episodes if e["crashed"] and e.get("hit")).most_common()),
     }
 
 

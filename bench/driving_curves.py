@@ -39,6 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("runs", nargs="+", metavar="NAME=RUN_DIR")
     parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--title", default="Driving-v0, drover train --env Driving-v0 --seed 0 (2 cores)")
     args = parser.parse_args(argv)
     curves: dict[str, list[tuple[int, float]]] = {}
     for item in args.runs:
@@ -55,7 +56,7 @@ def main(argv: list[str] | None = None) -> int:
         ax.plot(*smooth(sorted(points)), label=name)
     ax.set_xlabel("env steps")
     ax.set_ylabel("training return (50k-step mean)")
-    ax.set_title("Driving-v0, drover train --env Driving-v0 --seed 0 (one env runner, 2 cores)")
+    ax.set_title(args.title)
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()

@@ -5,8 +5,10 @@ scenarios, scored by ``drover evaluate``'s own code (``app.driving_figures``).
 
 Every driver gets the same scenario settings (the first checkpoint's, or Driving-v0's defaults) and the
 same seeds (``--seed`` … ``--seed + episodes − 1``; 1,000,000 by default: never a training seed), so the
-same initial scenarios; each checkpoint keeps its own sensor and action settings (:data:`SENSOR_KEYS`:
-policies trained on different sensors can share the table). Writes
+same initial scenarios. A DIR is a checkpoint written by ``drover train`` or a model directory
+(``DIR/policy.onnx`` and its sidecar, as ``models/`` ships), acting deterministically either way; each
+keeps its own sensor and action settings (:data:`SENSOR_KEYS`: policies trained on different sensors can
+share the table). Writes
 ``bench/results/driving_table.json`` (the reports, per-episode figures left out) and prints the markdown
 table that ``bench/report.py`` puts in ``docs/benchmarks.md``.
 """
@@ -26,6 +28,7 @@ sys.path.insert(0, str(ROOT))
 from app import driving_figures  # noqa: E402
 from app.evaluate import HELD_OUT_SEED, evaluate  # noqa: E402
 from app.experiment import EXPERIMENT_FILE  # noqa: E402
+from app.policy.export import shipped_policy, sidecar_path  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "driving_table.json"
 SENSOR_KEYS = (
@@ -33,16 +36,28 @@ SENSOR_KEYS = (
     *("camera", "camera_size", "camera_stack", "camera_resolution"),
     "discrete_controls",
 )
-TRAINING_FILE = "training_result.json"  # a shipped checkpoint's copy of its run's result.json (models/)
 
 
 def _named(text: str) -> tuple[str, Path]:
     name, sep, path = text.partition("=")
     if not sep or not name:
         raise argparse.ArgumentTypeError(f"--checkpoint {text!r}: expected NAME=DIR")
-    if not (Path(path) / EXPERIMENT_FILE).is_file():
-        raise argparse.ArgumentTypeError(f"--checkpoint {text!r}: {path} has no {EXPERIMENT_FILE}")
+    if not (Path(path) / EXPERIMENT_FILE).is_file() and shipped_policy(Path(path)) is None:
+        raise argparse.ArgumentTypeError(f"--checkpoint {text!r}: {path} has no {EXPERIMENT_FILE} nor policy.onnx")
     return name, Path(path)
+
+
+def _experiment(directory: Path) -> dict:
+    """``env_config`` and the training figures of a checkpoint (its experiment file and the run's
+    result.json) or of a model directory (its sidecar)."""
+    policy = shipped_policy(directory)
+    if policy is not None:
+        spec = json.loads(sidecar_path(policy).read_text())
+        return {"env_config": spec["env_config"], "training": spec.get("training")}
+    experiment = json.loads((directory / EXPERIMENT_FILE).read_text())
+    run = directory.parent.parent / "result.json"  # runs/NAME/checkpoints/final
+    result = json.loads(run.read_text()) if run.is_file() else None
+    return {"env_config": experiment["env_config"], "training": result}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -55,7 +70,7 @@ def main(argv: list[str] | None = None) -> int:
 
     env_config = {}
     if args.checkpoint:
-        first = json.loads((args.checkpoint[0][1] / EXPERIMENT_FILE).read_text())["env_config"]
+        first = _experiment(args.checkpoint[0][1])["env_config"]
         env_config = {k: v for k, v in first.items() if k not in SENSOR_KEYS}
     drivers: list[tuple[str, Path | None]] = [("IDM/MOBIL", None), *args.checkpoint]
     reports, seconds, training = {}, {}, {}
@@ -64,16 +79,15 @@ def main(argv: list[str] | None = None) -> int:
         if checkpoint is None:
             report = evaluate(None, args.episodes, seed=args.seed, policy="idm", env_overrides=env_config)
         else:
-            report = evaluate(checkpoint, args.episodes, deterministic=True, seed=args.seed, env_overrides=env_config)
+            policy = shipped_policy(checkpoint)
+            source = {"checkpoint": None, "policy": policy} if policy is not None else {"checkpoint": checkpoint}
+            report = evaluate(
+                **source, episodes=args.episodes, deterministic=True, seed=args.seed, env_overrides=env_config
+            )
         seconds[name] = time.perf_counter() - start
         reports[name] = {k: v for k, v in report.items() if k != "per_episode"}
-        if checkpoint is not None:
-            run = checkpoint / TRAINING_FILE
-            if not run.is_file():
-                run = checkpoint.parent.parent / "result.json"  # runs/NAME/checkpoints/final
-            if run.is_file():
-                result = json.loads(run.read_text())
-                training[name] = {k: result.get(k) for k in ("env_steps", "wall_s", "episode_return_mean")}
+        if checkpoint is not None and (result := _experiment(checkpoint)["training"]):
+            training[name] = {k: result.get(k) for k in ("env_steps", "wall_s", "episode_return_mean")}
         print(f"{name}: {args.episodes} episodes in {seconds[name]:.0f} s", flush=True)
     table = driving_figures.markdown_table(reports)
     print(table)

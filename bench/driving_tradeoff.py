@@ -32,9 +32,10 @@ RESULTS = ROOT / "bench" / "results" / "driving_tradeoff.json"
 
 # name → the reward weights it changes (the rest: DEFAULT_REWARD_WEIGHTS).
 WEIGHTINGS: dict[str, dict[str, float]] = {
-    "crash 20, no headway (first weighting)": {"collision": 20.0, "road_departure": 20.0, "headway": 0.0},
-    "crash 200, headway 1 (default)": {},
-    "crash 800, headway 2": {"collision": 800.0, "road_departure": 800.0, "headway": 2.0},
+    "crash 20, no dense cost (first weighting)": {"collision": 20.0, "road_departure": 20.0, "safe_distance": 0.0},
+    "crash 200, headway 1 (previous default)": {"headway": 1.0, "safe_distance": 0.0},
+    "crash 200, safe distance 1 (default)": {},
+    "crash 800, safe distance 2": {"collision": 800.0, "road_departure": 800.0, "safe_distance": 2.0},
     "default, comfort x5": {"jerk": 0.1, "steering_rate": 0.25, "lateral_accel": 0.5},
 }
 FIGURES = ("collision_rate", "collisions_per_100km", "speed_fraction_mean", "offroad_rate", "jerk_rms_mean")

@@ -1,4 +1,4 @@
-"""Regenerate the generated regions of ``docs/*.md`` from their sources (not a benchmark).
+"""Regenerate the generated regions of ``docs/*.md`` and ``README.md`` from their sources (not a benchmark).
 
     python bench/report.py           # rewrite every generated region in place
     python bench/report.py --check   # exit 1 naming each stale region (nothing is written)
@@ -26,6 +26,7 @@ sys.path.insert(0, str(ROOT))  # run as a script: `algorithms` from this checkou
 from algorithms.vtrace_ppo import settings  # noqa: E402  (stdlib only: the packages import RLlib lazily)
 
 DOCS = ROOT / "docs"
+README = "README.md"
 RESULTS = ROOT / "bench" / "results"
 
 MARKER = re.compile(r"^<!-- (?P<name>[a-z0-9-]+):(?P<edge>start|end) -->$", re.MULTILINE)
@@ -263,6 +264,42 @@ def driving_table() -> str:
     return "\n".join(lines)
 
 
+def driving_summary_table() -> str:
+    """README's Driving-v0 table: per scenario kind, each driver's collisions, speed ÷ limit and
+    violations (unsignalled lane changes + speeding onsets) per km, from ``driving_table.json``."""
+    data = _results("driving_table.json")
+    drivers = list(data["reports"])
+    kinds = ["all", *data["reports"][drivers[0]]["by_scenario"]]
+    head = " | ".join(drivers)
+    lines = [
+        "Each cell: collisions (share of episodes) / mean speed ÷ the limit / violations per km (unsignalled lane "
+        "changes + speeding onsets).",
+        "",
+        f"| scenarios (episodes) | {head} |",
+        "|---" * (len(drivers) + 1) + "|",
+    ]
+    for kind in kinds:
+        cells = []
+        for name in drivers:
+            report = data["reports"][name]
+            f = report if kind == "all" else report["by_scenario"][kind]
+            cells.append(
+                f"{100 * f['collision_rate']:.1f} % / {f['speed_fraction_mean']:.2f} / {f['violations_per_km']:.2f}"
+            )
+        episodes = (
+            data["reports"][drivers[0]]["episodes"]
+            if kind == "all"
+            else data["reports"][drivers[0]]["by_scenario"][kind]["episodes"]
+        )
+        lines.append(f"| {kind} ({episodes}) | " + " | ".join(cells) + " |")
+    lines += [
+        "",
+        f"{data['episodes']} held-out episodes per driver (seeds from {data['first_seed']:,}), the same scenarios "
+        "for every driver; `python bench/driving_table.py` wrote `bench/results/driving_table.json`.",
+    ]
+    return "\n".join(lines)
+
+
 def driving_tradeoff_table() -> str:
     data = _results("driving_tradeoff.json")
     lines = [
@@ -319,7 +356,7 @@ def soak_table() -> str:
     return "\n".join(lines)
 
 
-# (file under docs/, region name) → the generator of its content.
+# (file under docs/, or README.md beside docs/, region name) → the generator of its content.
 REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("algorithm.md", "settings-table"): settings_table,
     ("environments.md", "env-speed"): env_speed_table,
@@ -332,7 +369,13 @@ REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("benchmarks.md", "driving-tradeoff"): driving_tradeoff_table,
     ("benchmarks.md", "drills"): drills_table,
     ("benchmarks.md", "soak"): soak_table,
+    (README, "driving-summary"): driving_summary_table,
 }
+
+
+def region_file(docs: Path, file: str) -> Path:
+    """Where the regions of ``file`` live: README.md beside the docs folder, the rest in it."""
+    return docs.parent / file if file == README else docs / file
 
 
 # --- regions in files -----------------------------------------------------------------------------
@@ -370,7 +413,7 @@ def render(docs: Path = DOCS) -> tuple[dict[Path, str], list[str]]:
     rendered: dict[Path, str] = {}
     files = sorted({f for f, _ in REGIONS} | {p.name for p in docs.glob("*.md")})
     for file in files:
-        path = docs / file
+        path = region_file(docs, file)
         expected = [name for f, name in REGIONS if f == file]
         if not path.exists():
             problems.append(f"{path.relative_to(docs.parent)}: missing (regions {', '.join(expected)})")

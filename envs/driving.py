@@ -13,9 +13,11 @@ Observation (``gymnasium.spaces.Dict``; all float32):
 - ``lidar`` ``[beams, 2]`` (unless ``lidar=False``): per beam (beam 0 straight ahead, counter-clockwise)
   the distance to the first object or road edge ÷ ``lidar_range`` ∈ [0, 1], and the closing speed of the
   object hit ÷ 50 m/s ∈ [−1, 1] (> 0: approaching). Distances carry Gaussian noise of std ``sensor_noise`` (relative).
-- ``ego`` ``[8]`` (``[9]`` with ``discrete_controls``): speed ÷ 40, speed limit ÷ 40, sin and cos of
-  the heading relative to the road, lateral offset from the lane centre ÷ 2 m, last steering,
-  throttle, brake (∈ [−1, 1] / [0, 1]), and the last turn signal (−1 left, 0 none, +1 right).
+- ``ego`` ``[9]`` (``[10]`` with ``discrete_controls``): speed ÷ 40, speed limit ÷ 40, sin and cos of
+  the heading relative to the road, lateral offset from the lane centre ÷ 2 m, the road friction μ (a
+  traction-control estimate: braking distance scales with 1/μ, so a policy blind to it cannot know how far
+  ahead to brake), last steering, throttle, brake (∈ [−1, 1] / [0, 1]), and the last turn signal (−1 left,
+  0 none, +1 right).
 - ``camera`` ``[camera_stack, camera_size, camera_size]`` (only with ``camera=True``): the last
   frames of an ego-centred top-down grayscale raster (``envs.driving_sensors.camera``).
 
@@ -28,23 +30,29 @@ turn_signal=Discrete(3))`` with turn_signal 0 = left, 1 = none, 2 = right (+y is
 Reward: ``Σ_k w_k · term_k`` over ``reward_weights``, each weighted term in ``info["reward_terms"]``:
 ``progress`` Δx ÷ (speed limit · dt) (≈ 1 per step at the limit), ``arrival`` 1 on reaching the
 destination, ``collision`` −1 (terminal), ``road_departure`` −1 on leaving the road by more than 2 m
-(terminal: into the barrier), ``offroad`` −1 per step off the road, ``headway``
-−max(0, 1 − h ÷ 1 s) with h the time headway (bumper-to-bumper gap ÷ own speed, at least 1 m/s) to the
-leader in the ego's lane (car, stalled car or pedestrian), ``speeding`` −max(0, v ÷ limit − 1),
+(terminal: into the barrier), ``offroad`` −1 per step off the road, ``safe_distance``
+−max(0, 1 − gap ÷ d_RSS) with gap the bumper-to-bumper distance to the leader in the ego's lane (car,
+stalled car or pedestrian) and d_RSS the safe longitudinal distance of RSS (Shalev-Shwartz et al. 2017,
+Def. 1) on this road's friction (``DrivingEnv._rss_distance``), ``headway`` −max(0, 1 − h ÷ 1 s) with h
+the time headway (gap ÷ own speed, at least 1 m/s; weight 0 by default), ``speeding`` −max(0, v ÷ limit − 1),
 ``unsignalled_lane_change`` −1 per lane change without the matching signal (only with
 ``discrete_controls``), and the unstable-manoeuvre costs ``jerk`` −(ȧ ÷ 10 m/s³)²,
 ``steering_rate`` −(δ̇ ÷ 0.5 rad/s)², ``lateral_accel`` −(a_lat ÷ g)².
 
 Weights: a crash (collision or road departure) costs 200, of the order of a whole episode's progress
 (800 m at the limit is 230–400 steps of ≈ 1): with 20 (the first weighting) racing and crashing late
-scored like driving carefully, and a trained agent collided in 46 % of held-out episodes. The headway
-cost is the dense part of the same signal, paid while closing in rather than once at impact.
+scored like driving carefully. The dense part of the same signal is ``safe_distance``, paid while the
+gap is shorter than the ego needs to stop behind its leader: a time headway (``headway``, the earlier
+default) asks for the same gap behind a stalled car as behind a car at the ego's own speed, and the
+trained agents' crashes were mostly into standing objects (docs/benchmarks.md has the breakdown). The
+lidar reaches 200 m because stopping from 35 m/s at μ = 0.5 takes 153 m.
 
 Speed/fidelity trade-off: one highway-env physics step per action at ``policy_frequency`` = 10 Hz
 (stock highway-env integrates at 15 Hz with 1–5 Hz decisions); at 35 m/s a car moves 3.5 m per
 step, less than a car length, so collisions do not tunnel. Collisions are checked for the ego only
 (traffic–traffic contacts are not simulated, as in highway-env's ``highway-fast-v0``).
 Termination: collision, leaving the road by more than 2 m, or arrival; truncation at ``duration_s``.
+A crash's ``info["hit"]`` says what was hit and where (``DrivingEnv._hit``).
 """
 
 from __future__ import annotations
@@ -335,6 +343,7 @@ class DrivingEnv(AbstractEnv):
             "speed_limit": self.speed_limit,
             "jerk": jerk,
             "crashed": bool(ego.crashed),
+            "hit": self._hit() if ego.crashed else None,
             "offroad": bool(self._off_road_by() > 0.0),
             "arrived": bool(arrived),
             "speeding": bool(ego.speed > self.speed_limit),
@@ -383,8 +392,8 @@ class DrivingEnv(AbstractEnv):
 
     def _rss_distance(self, lane: int) -> tuple[float, float]:
         """(gap, RSS safe distance) to the leader in ``lane``; (inf, 0) if none. The safe longitudinal
-        distance of RSS (Shalev-Shwartz et al. 2017, Def. 1), with both cars braking at this road's μ·b_max:
-        ``d = [v ρ + ½ a ρ² + (v + ρ a)² ÷ (2 μ b) − v_f² ÷ (2 μ b)]₊``, ρ = ``RSS_RESPONSE_S``, a = μ·a_max."""
+        distance of RSS (Shalev-Shwartz et al. 2017, Def. 1), both cars braking at this road's b = μ·b_max:
+        ``d = [v ρ + ½ a ρ² + (v + ρ a)² ÷ (2 b) − v_f² ÷ (2 b)]₊``, ρ = ``RSS_RESPONSE_S``, a = μ·a_max."""
         leader = self._leader(lane)
         if leader is None:
             return float("inf"), 0.0
@@ -396,6 +405,19 @@ class DrivingEnv(AbstractEnv):
         a, b = mu * self.cfg["max_acceleration"], mu * self.cfg["max_braking"]
         d = v * rho + 0.5 * a * rho**2 + ((v + rho * a) ** 2 - v_front**2) / (2.0 * b)
         return gap, max(d, 0.0)
+
+    def _hit(self) -> str:
+        """What the ego crashed into, ``"KIND/SIDE"``: KIND car, stalled car or pedestrian; SIDE where it
+        was, in the ego's frame: front, rear or side (beside the ego's length)."""
+        ego = self.vehicle
+        others = [o for o in self.road.vehicles + self.road.objects if o is not ego]
+        # highway-env marks both parties of an overlap, but only the ego of a predicted one (its ``impact``)
+        hit = [o for o in others if o.crashed] or others
+        other = min(hit, key=lambda o: float(np.linalg.norm(o.position - ego.position)))
+        kind = {StalledVehicle: "stalled car", Pedestrian: "pedestrian"}.get(type(other), "car")
+        along = float(np.dot(other.position - ego.position, [np.cos(ego.heading), np.sin(ego.heading)]))
+        reach = (ego.LENGTH + other.LENGTH) / 2.0 - 0.5
+        return f"{kind}/{'front' if along > reach else 'rear' if along < -reach else 'side'}"
 
     def _off_road_by(self) -> float:
         y = self.vehicle.position[1]

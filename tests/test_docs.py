@@ -39,7 +39,8 @@ def test_generated_regions_are_up_to_date():
 def test_a_hand_edited_table_is_reported(tmp_path, file, region):
     docs = tmp_path / "docs"
     shutil.copytree(DOCS, docs)
-    path = docs / file
+    shutil.copy(README, tmp_path / README.name)
+    path = report.region_file(docs, file)
     lines = path.read_text().splitlines(keepends=True)
     start = lines.index(f"<!-- {region}:start -->\n")
     separator = next(i for i in range(start, len(lines)) if re.fullmatch(r"\|[-:| ]+\|\n", lines[i]))
@@ -48,7 +49,7 @@ def test_a_hand_edited_table_is_reported(tmp_path, file, region):
     edited = "".join(lines)
     path.write_text(edited)
     problems = report.check(docs)
-    assert problems == [f"docs/{file}: region {region!r} is out of date (python bench/report.py)"]
+    assert problems == [f"{path.relative_to(tmp_path)}: region {region!r} is out of date (python bench/report.py)"]
     assert subprocess.run([sys.executable, report.__file__, "--check", "--docs", str(docs)]).returncode == 1
     assert path.read_text() == edited  # --check writes nothing
     assert report.regenerate(docs) == [path]
@@ -58,6 +59,7 @@ def test_a_hand_edited_table_is_reported(tmp_path, file, region):
 def test_missing_and_unknown_regions_are_reported(tmp_path):
     docs = tmp_path / "docs"
     shutil.copytree(DOCS, docs)
+    shutil.copy(README, tmp_path / README.name)
     path = docs / "benchmarks.md"
     path.write_text(path.read_text().replace("<!-- learning:", "<!-- lerning:"))
     problems = report.check(docs)

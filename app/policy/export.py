@@ -10,6 +10,7 @@ training figures of the run (from ``result.json`` beside the checkpoints, when t
 
 from __future__ import annotations
 
+import csv
 import datetime
 import hashlib
 import json
@@ -26,6 +27,7 @@ from app.experiment import EXPERIMENT_FILE, UsageError
 from app.policy.graph import ObsFilter, PolicyGraph, input_dtype, leaf_paths, leaf_size, space_to_json
 
 FORMATS = ("onnx", "torchscript")
+SHIPPED_POLICY = "policy.onnx"  # the exported policy of a model directory (models/NAME/)
 SCHEMA, VERSION = "drover.policy", 1
 OPSET = 18
 
@@ -208,12 +210,20 @@ def _weights_seq_no(checkpoint: Path) -> int | None:
 
 
 def _training_figures(checkpoint: Path) -> dict[str, Any] | None:
-    """The run's summary from ``result.json`` (two levels up: ``OUTPUT/checkpoints/NAME``), if present."""
-    result = checkpoint.parent.parent / "result.json"
-    if not result.exists():
-        return None
-    summary = json.loads(result.read_text())
+    """The run's figures at this checkpoint: for ``OUTPUT/checkpoints/iter_N`` the row of iteration N in
+    ``OUTPUT/progress.csv``, otherwise (``final``, ``best``) the run's summary ``OUTPUT/result.json``."""
+    run = checkpoint.parent.parent
     keys = ("env_steps", "wall_s", "episode_return_mean", "best_episode_return_mean", "iterations")
+    iteration = checkpoint.name.removeprefix("iter_")
+    if iteration.isdigit() and (run / "progress.csv").exists():
+        with (run / "progress.csv").open() as f:
+            row = next((r for r in csv.DictReader(f) if r.get("iteration") == str(int(iteration))), None)
+        if row is not None:
+            figures: dict[str, Any] = {k: float(row[k]) for k in keys[:4] if row.get(k) not in (None, "", "nan")}
+            return {**figures, "env_steps": int(figures["env_steps"]), "iterations": int(iteration)}
+    if not (run / "result.json").exists():
+        return None
+    summary = json.loads((run / "result.json").read_text())
     return {k: summary[k] for k in keys if k in summary}
 
 
@@ -254,6 +264,15 @@ def export_policy(checkpoint: Path, fmt: str, out: Path, deterministic: bool = T
     spec = sidecar(graph, fmt, out, policy.experiment, policy.path)
     sidecar_path(out).write_text(json.dumps(spec, indent=2))
     return spec
+
+
+def shipped_policy(path: Path) -> Path | None:
+    """``path/policy.onnx`` when ``path`` is a model directory (an exported policy and its sidecar, no
+    RLlib checkpoint: what ``models/`` ships, without pickles), else None."""
+    file = path / SHIPPED_POLICY
+    if (path / "rllib_checkpoint.json").exists() or not (file.is_file() and sidecar_path(file).is_file()):
+        return None
+    return file
 
 
 def sidecar_path(file: Path) -> Path:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import math
+from pathlib import Path
 
 import imageio.v2 as imageio
 import pytest
@@ -36,7 +37,14 @@ def test_driving_figures_from_infos():
         {"speed": 20.0, "speeding": False, "distance": 2.0, "lane": 0, "jerk": 3.0},
         {"speed": 30.0, "speeding": True, "distance": 5.0, "lane": 0, "jerk": 4.0},  # starts speeding
         {"speed": 30.0, "speeding": True, "distance": 8.0, "lane": 1},  # still speeding: not a new onset
-        {"speed": 20.0, "unsignalled_lane_change": True, "crashed": True, "distance": 10.0, "lane": 1},
+        {
+            "speed": 20.0,
+            "unsignalled_lane_change": True,
+            "crashed": True,
+            "hit": "car/rear",
+            "distance": 10.0,
+            "lane": 1,
+        },
     ]
     for info in infos:
         stats.step(0.5, {**limit, **info})
@@ -52,6 +60,7 @@ def test_driving_figures_from_infos():
     assert report["by_scenario"]["stalled cars"]["collision_rate"] == 1.0
     assert report["by_scenario"]["none of these"]["collision_rate"] == 0.0
     assert report["by_scenario"]["pedestrians"] == {"episodes": 0}
+    assert report["collisions_by_hit"] == {"car/rear": 1}
 
 
 def test_the_reference_driver_is_evaluated_without_a_checkpoint(tmp_path):
@@ -119,3 +128,13 @@ def test_the_report_is_written_after_every_episode(ray_local, tmp_path, monkeypa
         evaluate(tmp_path / "checkpoints" / "final", episodes=5, output=out)
     partial = json.loads(out.read_text())
     assert partial["episodes"] == 2 and partial["complete"] is False
+
+
+def test_the_shipped_driving_model_drives_the_env_as_it_is(tmp_path):
+    """models/driving-v0 (an exported policy, no checkpoint) still fits Driving-v0's spaces: an env change
+    that alters the observation fails here, not in a user's hands."""
+    model = Path(__file__).resolve().parents[2] / "models" / "driving-v0"
+    out = tmp_path / "evaluation.json"
+    assert main(["evaluate", "--checkpoint", str(model), "--episodes", "2", "--output", str(out)]) == 0
+    report = json.loads(out.read_text())
+    assert report["episodes"] == 2 and report["env"] == "Driving-v0" and report["km"] > 0

@@ -23,7 +23,7 @@ def test_the_camera_preset_sees_through_a_cnn_without_lidar():
     config = Experiment(env="Driving-v0", preset="camera").build_config()
     images = [e for e in config.model_config["observation_layout"] if "image" in e]
     assert [e["image"] for e in images] == [[4, 64, 64]] and not config.normalize_observations
-    assert sum(e["size"] for e in config.model_config["observation_layout"]) == 4 * 64 * 64 + 8  # camera, ego
+    assert sum(e["size"] for e in config.model_config["observation_layout"]) == 4 * 64 * 64 + 9  # camera, ego
 
 
 def test_space_kinds():

@@ -65,14 +65,14 @@ def test_spider_return_rises(ray_local):
 
 
 # Easy roads (2 lanes, light traffic, no stalled cars or pedestrians, 20 s episodes) with the Driving-v0
-# preset: a random policy's episode return is −241 on average (sd 73, best −151 in 60 episodes; it crashes
-# or leaves the road after 90 of 200 steps); the mean return first passed −100 (whole episodes driven) after
-# 30k and 29k env steps with seeds 0 and 1, ~18 s each on the 2-core machine.
+# preset and its safe-distance reward: a random policy's episode return is −228 on average (sd 79, best −59
+# in 60 episodes; it crashes or leaves the road after 90 of 200 steps); the mean return first passed −100
+# (whole episodes driven) after 29k and 26k env steps with seeds 0 and 1, under a minute each on 2 cores.
 DRIVING_EASY = {"lanes_count": 2, "traffic_density": 0.3, "stalled_vehicles": 0, "pedestrians": 0, "duration_s": 20.0}
 DRIVING_THRESHOLD, DRIVING_BUDGET = -100.0, 100_000
 
 
 def test_driving_return_rises_above_random_driving(ray_local):
-    """Driving-v0 on easy roads: the mean return rises from a random policy's −241 above −100."""
+    """Driving-v0 on easy roads: the mean return rises from a random policy's −228 above −100."""
     best, steps, first = run("Driving-v0", DRIVING_THRESHOLD, DRIVING_BUDGET, {"env": DRIVING_EASY})
     assert best >= DRIVING_THRESHOLD, f"best {best:.1f} (first {first:.1f}) after {steps} steps"

@@ -166,3 +166,17 @@ def test_evaluate_an_exported_policy(checkpoints, tmp_path):
     report = json.loads(report_path.read_text())
     assert report["episodes"] == 2 and report["env"] == "CartPole-v1" and report["policy"] == str(out)
     assert report["episode_return_mean"] >= 8  # CartPole's shortest episodes
+
+
+def test_a_model_directory_is_evaluated_through_its_exported_policy(checkpoints, tmp_path, monkeypatch):
+    """``--checkpoint models/NAME``: a directory with policy.onnx and its sidecar (no pickles) is evaluated
+    as ``--policy DIR/policy.onnx``; the default report goes under runs/, not into the model directory."""
+    model = tmp_path / "models" / "cartpole"
+    assert main(["export", "--checkpoint", str(checkpoints["discrete"]), "--out", str(model / "policy.onnx")]) == 0
+    monkeypatch.chdir(tmp_path)
+    assert main(["evaluate", "--checkpoint", str(model), "--episodes", "2"]) == 0
+    report = json.loads((tmp_path / "runs" / "evaluate-cartpole" / "evaluation.json").read_text())
+    assert report["episodes"] == 2 and report["policy"] == str(model / "policy.onnx")
+    assert sorted(p.name for p in model.iterdir()) == ["policy.onnx", "policy.onnx.json"]
+    (model / "policy.onnx.json").unlink()  # without its sidecar it is neither kind: a one-line refusal
+    assert main(["evaluate", "--checkpoint", str(model), "--episodes", "2"]) == 2
