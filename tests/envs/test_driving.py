@@ -105,16 +105,17 @@ def test_pedestrians_cross_the_road():
     assert abs(ped.position[1] - y0) > 1.0
 
 
-def test_collision_terminates_with_large_penalty():
+def test_collision_terminates_with_large_penalty_and_says_what_was_hit():
     env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, lanes_count=2, speed_limit=30.0)
     env.reset(seed=0)
     ego = env.vehicle
     env.road.objects.append(StalledVehicle(env.road, ego.position + np.array([15.0, 0.0]), 0.0, 0.0))
     for _ in range(50):
         _, reward, terminated, _, info = env.step(np.array([0.0, 1.0, 0.0]))
+        assert info["hit"] is None or terminated
         if terminated:
             break
-    assert terminated and info["crashed"]
+    assert terminated and info["crashed"] and info["hit"] == "stalled car/front"
     assert info["reward_terms"]["collision"] == -DEFAULT_REWARD_WEIGHTS["collision"]
 
 
@@ -252,16 +253,3 @@ def test_renders_rgb_array():
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 1
     env.close()
-
-
-def test_a_crash_says_what_was_hit_and_where():
-    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, lanes_count=2, speed_limit=30.0)
-    env.reset(seed=0)
-    ego = env.vehicle
-    env.road.objects.append(StalledVehicle(env.road, ego.position + np.array([15.0, 0.0]), 0.0, 0.0))
-    for _ in range(50):
-        _, _, terminated, _, info = env.step(np.array([0.0, 1.0, 0.0]))
-        assert info["hit"] is None or terminated
-        if terminated:
-            break
-    assert info["crashed"] and info["hit"] == "stalled car/front"
