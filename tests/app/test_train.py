@@ -123,12 +123,12 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     )
     resumed = list(csv.DictReader(open(second / "progress.csv")))
     after = sum(_returns(resumed)) / len(resumed)  # ~5 iterations of ~3k steps: one alone swings ×2
-    # the first run's start, as many iterations: the same early-episode bias as the resumed run's start
-    fresh = _returns([r for r in rows if r["episode_return_mean"] != "nan"][: len(resumed)])
-    fresh_mean = sum(fresh) / len(fresh)
-    # within noise of the return around the checkpoint, and well above a fresh start (~22 rising to ~50)
-    assert after > 0.5 * before and after > 1.5 * fresh_mean, (before, fresh, _returns(resumed))
+    # within noise of the return around the checkpoint (a fresh start learns CartPole too fast for its
+    # mean over these steps to tell a resume from a restart; the restored filter and random state are
+    # compared exactly in tests/algorithms/vtrace_ppo/test_vtrace_ppo.py); the counters carry on
+    assert after > max(40, 0.5 * before), (before, _returns(resumed))
     assert int(resumed[0]["env_steps"]) > steps_at_checkpoint  # the step count continues
+    assert int(resumed[0]["learner_updates"]) > int(rows[at - 1]["learner_updates"])  # and the learner's
     result = json.loads((second / "result.json").read_text())
     this_run = result["env_steps"] - steps_at_checkpoint
     assert result["env_steps_per_s"] <= 1.5 * this_run / result["wall_s"], result  # this run's steps only
