@@ -145,6 +145,14 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
             lr_or_lr_schedule=config.lr,
         )
 
+    @staticmethod
+    @override(TorchLearner)
+    def _set_optimizer_lr(optimizer: torch.optim.Optimizer, lr: Any) -> None:
+        """A Python float: RLlib sets a schedule's first value as a 0-d tensor, which the multi-tensor
+        Adam step refuses (``lr as a Tensor is not supported ... foreach=True``)."""
+        for group in optimizer.param_groups:
+            group["lr"] = float(lr)
+
     def _count_dropped_batch_as_done(self, item: Any) -> None:
         """An evicted batch never reaches the learner thread: the thread counts it after its next update
         (``fold_dropped_batches``)."""

@@ -298,6 +298,22 @@ def test_shuffled_single_step_minibatches_train(ray_local):
         algo.stop()
 
 
+def test_a_learning_rate_schedule_trains_and_decays(ray_local):
+    """``lr`` as RLlib's piecewise schedule: the optimizer steps (multi-tensor Adam takes a float lr) and
+    the rate follows the env steps sampled down to the schedule's end."""
+    key = "default_optimizer_learning_rate"
+    algo = small_config(lr=[[0, 1e-3], [2000, 1e-5]]).build_algo()
+    try:
+        first = train_until(algo, lambda r: key in learner(r))
+        assert learner(first)[key] > 1e-4
+        train_until(algo, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 2000)
+        result = train_until(algo, lambda r: key in learner(r))  # an iteration wholly past the schedule's end
+        assert np.isfinite(learner(result)["policy_loss"])
+        assert learner(result)[key] == pytest.approx(1e-5, rel=1e-3)
+    finally:
+        algo.stop()
+
+
 @pytest.mark.slow
 def test_kl_penalty_coefficient_adapts(ray_local):
     algo = small_config(use_kl_loss=True, kl_coeff=0.2, kl_target=1e-6).build_algo()
