@@ -100,7 +100,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "duration_s": 40.0,
     "policy_frequency": 10,
     "lidar": True,
-    "lidar_beams": 128,  # 2.8° apart; at 32 (11.25°) cars in the next lane beyond ~20 m fell between beams
+    "lidar_beams": 128,  # 2.8° per beam and sector (envs.driving_sensors)
     "lidar_range": 200.0,
     "camera": False,
     "camera_size": 64,

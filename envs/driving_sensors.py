@@ -2,9 +2,14 @@
 
 Lidar: ``B`` beams at angles ``ψ_ego + 2π k / B`` (beam 0 points straight ahead, counter-clockwise).
 Each beam is intersected with every object's oriented rectangle by the slab method in the box frame,
-and with the two road edges ``y = y_left``, ``y = y_right``. Per beam it returns the distance to the
-first hit (``max_range`` when none) and the closing speed ``−(v_obj − v_ego) · d̂`` of the object hit
-(> 0 when approaching; 0 for road edges and misses).
+and with the two road edges ``y = y_left``, ``y = y_right``. Each beam also stands for its angular
+sector ``|θ − 2π k / B| ≤ π / B``: an object whose centre lies in the sector is reported at its nearest
+distance ``‖max(|o| − ½(l, w), 0)‖`` (``o``: the ego in the box frame) when that is nearer than the
+beam's hit, as highway-env's ``LidarObservation`` marks an obstacle's centre sector. So an object narrower
+than the gap between two beams (a pedestrian at 0.6 m is that beyond 12 m at 128 beams) is still seen at
+any range. Per beam it returns the distance (``max_range`` when nothing) and the closing speed
+``−(v_obj − v_ego) · d̂`` of the object found (> 0 when approaching; 0 for road edges and misses), with
+``d̂`` the beam's direction for a hit and the direction to the centre for a sector's object.
 
 Camera: an ego-centred, world-aligned ``H × W`` raster (``resolution`` m per pixel): off-road 0, road
 surface 0.25, lane lines 0.5, the ego 0.75, other objects 1.0, drawn with PIL.
@@ -65,6 +70,19 @@ def lidar(
             obj_first = t_obj < dist
             dist = np.where(obj_first, t_obj, dist)
             closing = np.where(obj_first, -np.sum((vel[j] - ego_velocity) * d, axis=1), 0.0)
+
+            # Sectors: each object at its nearest distance in the beam whose sector holds its centre.
+            near = np.hypot(np.maximum(np.abs(ox) - hl, 0.0), np.maximum(np.abs(oy) - hw, 0.0))
+            bearing = np.arctan2(rel[:, 1], rel[:, 0]) - ego_heading
+            sector = np.round(bearing * beams / (2 * np.pi)).astype(int) % beams
+            order = np.lexsort((near, sector))  # by sector, nearest first
+            first = order[np.unique(sector[order], return_index=True)[1]]  # the nearest object per sector
+            k = sector[first]
+            nearer = near[first] < dist[k]
+            k, obj = k[nearer], first[nearer]
+            to_centre = rel[obj] / np.maximum(np.linalg.norm(rel[obj], axis=1, keepdims=True), 1e-9)
+            dist[k] = near[obj]
+            closing[k] = -np.sum((vel[obj] - ego_velocity) * to_centre, axis=1)
 
     miss = dist > max_range
     dist[miss] = max_range

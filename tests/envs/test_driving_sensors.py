@@ -1,0 +1,75 @@
+"""The Driving-v0 lidar: beams cast against oriented boxes, and each beam's sector catching what the beams miss."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from envs.driving_sensors import lidar
+
+BEAMS, RANGE = 128, 200.0
+FAR_EDGES = (-1000.0, 1000.0)  # road edges out of range: only the objects are seen
+
+
+def scan(positions, sizes, velocities=None, ego_velocity=(0.0, 0.0), heading=0.0):
+    positions = np.array(positions, dtype=float)
+    sizes = np.array(sizes, dtype=float)
+    velocities = np.zeros_like(positions) if velocities is None else np.array(velocities, dtype=float)
+    return lidar(
+        np.zeros(2),
+        heading,
+        np.array(ego_velocity, dtype=float),
+        positions,
+        np.zeros(len(positions)),
+        sizes[:, 0],
+        sizes[:, 1],
+        velocities,
+        FAR_EDGES,
+        BEAMS,
+        RANGE,
+    )
+
+
+def bearing(k: int) -> float:
+    return 2 * np.pi * k / BEAMS
+
+
+def test_a_pedestrian_between_two_beams_is_seen_in_its_sector_at_its_nearest_distance():
+    # 3.5° is between beam 1 (2.8°) and beam 2 (5.6°), in beam 1's sector; at 60 m the beams pass it 0.7 m and
+    # 2.2 m to either side of a 0.6 m pedestrian, so no beam hits it.
+    angle = np.deg2rad(3.5)
+    centre = 60.0 * np.array([np.cos(angle), np.sin(angle)])
+    dist, closing = scan([centre], [(0.6, 0.6)], ego_velocity=(20.0, 0.0))
+    seen = np.flatnonzero(dist < RANGE)
+    assert seen.tolist() == [1]
+    expected = np.hypot(centre[0] - 0.3, centre[1] - 0.3)  # the box's nearest corner (axis-aligned box)
+    assert dist[1] == pytest.approx(expected, rel=1e-6)
+    assert closing[1] == pytest.approx(20.0 * np.cos(angle), rel=1e-6)  # standing, the ego driving at it
+
+
+def test_a_beam_hit_nearer_than_the_sector_object_wins():
+    # An 8 m wide box dead ahead (its centre in beam 0's sector), its rear face at 30 m, across beams −2..2, and
+    # a pedestrian behind it in beam 2's sector: beam 2 reports the box it hits, not the pedestrian.
+    truck = (32.5, 0.0)
+    angle = bearing(2)
+    pedestrian = 80.0 * np.array([np.cos(angle), np.sin(angle)])
+    dist, _ = scan([truck, pedestrian], [(5.0, 8.0), (0.6, 0.6)])
+    assert dist[2] == pytest.approx(30.0 / np.cos(angle), rel=1e-6)
+
+
+def test_each_sector_reports_its_nearest_object_with_that_objects_closing_speed():
+    angle = np.deg2rad(-3.0)  # beam 127's sector (−2.8°), between beams
+    direction = np.array([np.cos(angle), np.sin(angle)])
+    dist, closing = scan(
+        [50.0 * direction, 90.0 * direction + np.array([0.0, 0.0])],
+        [(0.6, 0.6), (0.6, 0.6)],
+        velocities=[(-5.0, 0.0), (0.0, 0.0)],
+    )
+    assert np.flatnonzero(dist < RANGE).tolist() == [BEAMS - 1]
+    assert dist[BEAMS - 1] < 50.0 and closing[BEAMS - 1] == pytest.approx(5.0 * np.cos(angle), rel=1e-6)
+
+
+def test_sectors_turn_with_the_ego():
+    # The ego heading 90°: an object straight "north" is in beam 0's sector.
+    dist, _ = scan([(0.7, 70.0)], [(0.6, 0.6)], heading=np.pi / 2)
+    assert dist[0] < RANGE and np.count_nonzero(dist < RANGE) == 1
