@@ -250,8 +250,28 @@ def write_graph(graph: PolicyGraph, fmt: str, out: Path) -> None:
                 external_data=False,
                 verbose=False,
             )
+            _strip_node_metadata(out)
         else:
             torch.jit.trace(graph, example, check_trace=False).save(str(out))
+
+
+def _strip_node_metadata(path: Path) -> None:
+    """Drop the exporter's per-node debug metadata (``pkg.torch.onnx.stack_trace`` and the like): it holds
+    the absolute source paths of the exporting machine, which a shipped file must not carry."""
+    import onnx
+
+    model = onnx.load(str(path))
+    graphs = [model.graph]
+    while graphs:
+        graph = graphs.pop()
+        for node in graph.node:
+            del node.metadata_props[:]
+            graphs += [a.g for a in node.attribute if a.type == onnx.AttributeProto.GRAPH]
+            graphs += [g for a in node.attribute if a.type == onnx.AttributeProto.GRAPHS for g in a.graphs]
+    for function in model.functions:
+        for node in function.node:
+            del node.metadata_props[:]
+    onnx.save(model, str(path))
 
 
 def export_policy(checkpoint: Path, fmt: str, out: Path, deterministic: bool = True) -> dict[str, Any]:

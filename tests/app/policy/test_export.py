@@ -53,6 +53,8 @@ def test_exported_actions_equal_rllibs(checkpoints, tmp_path, case):
     out = tmp_path / "policy.onnx"
     spec = export_policy(checkpoints[case], "onnx", out)
     assert spec["env"] == env_name and spec["deterministic"] and sidecar_path(out).exists()
+    # No path of the exporting machine in the file (torch's exporter writes stack traces into node metadata).
+    assert str(Path(__file__).resolve().parents[3]).encode() not in out.read_bytes()
     observations = real_observations(env_name, env_config, N_OBS)
     expected = rllib_actions(checkpoints[case], observations)
     got = OnnxPolicy(out).act(observations)
