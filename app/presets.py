@@ -103,6 +103,9 @@ KIND_DEFAULTS: dict[str, Preset] = {
     "discrete": {**copy.deepcopy(PRESETS["CartPole-v1"]["default"]), "stop_timesteps": 1_000_000},
     "continuous": _control_preset({}, lr=3e-4, gamma=0.99, stop_timesteps=1_000_000, num_envs=8),
 }
+# More gradient steps per batch than the Spider/Driving presets' 4 × 4: 8 passes over 8 minibatches of 256
+# steps (docs/benchmarks.md#learning has what each was worth on Hopper and Ant).
+KIND_DEFAULTS["continuous"]["training"].update({"num_epochs": 8, "minibatch_size": 256})
 
 # On top of the kind's defaults when the observation holds images: pixels enter the CNN scaled to [0, 1]
 # (uint8 ÷ 255) rather than standardised per pixel by the observation filter, and the MLP after the
