@@ -58,6 +58,7 @@ PRIVATE_HOOKS: dict[tuple[type, str], tuple[str, ...] | None] = {
         "kwargs",
     ),
     (TorchLearner, "_update"): ("self", "batch"),
+    (TorchLearner, "_set_optimizer_lr"): ("optimizer", "lr"),  # a staticmethod
     (SingleAgentEnvRunner, "_sample"): (
         "self",
         "num_timesteps",
