@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.drover-installed
 
-.PHONY: train test test-fast lint typecheck install system-deps docs
+.PHONY: train test test-fast lint typecheck install system-deps docs sample-factory
 
 $(PY):
 	$(PYTHON) -m venv $(VENV)
@@ -51,3 +51,15 @@ typecheck: $(STAMP)
 # Regenerate the tables in docs/ from algorithms/vtrace_ppo/settings.py and bench/results/*.json.
 docs: $(STAMP)
 	$(PY) bench/report.py
+
+# Sample Factory 2.1.1, the peer in bench/sample_factory.py, needs numpy < 2 and gymnasium 0.29 (MuJoCo v4
+# envs): its own venv, apart from Drover's.
+SF_VENV := .venv-sf
+$(SF_VENV)/.installed:
+	$(PYTHON) -m venv $(SF_VENV)
+	$(SF_VENV)/bin/python -m pip install -q --upgrade pip
+	$(SF_VENV)/bin/python -m pip install -q torch==2.13.0
+	$(SF_VENV)/bin/python -m pip install -q sample-factory==2.1.1 'numpy<2' 'gymnasium[mujoco]==0.29.1' mujoco==2.3.7
+	touch $@
+
+sample-factory: $(SF_VENV)/.installed

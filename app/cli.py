@@ -206,6 +206,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--max-concurrent", type=_number("--max-concurrent", int, 1), default=1, help="trials running at once"
     )
     s.add_argument("--stop-timesteps", type=_number("--stop-timesteps", int, 1), help="env steps per trial")
+    s.add_argument(
+        "--perturbation-interval",
+        type=_number("--perturbation-interval", int, 1),
+        help="pbt: env steps between exploit/explore rounds (default: an eighth of --stop-timesteps)",
+    )
     s.add_argument("--output", type=Path, default=Path("runs/tune"), help="results directory")
     s.add_argument("--resume", action="store_true", help="continue the interrupted search stored in --output")
 
@@ -332,6 +337,7 @@ def main(argv: list[str] | None = None) -> int:
                 stop_timesteps,
                 args.output,
                 resume=args.resume,
+                perturbation_interval=args.perturbation_interval,
             )
             print(
                 f"best: {summary.get('best_params')} return {summary.get('best_episode_return_mean')} "

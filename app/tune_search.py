@@ -156,7 +156,7 @@ def _param_space(experiment: Experiment, terms: list[SearchTerm]) -> tuple[dict[
     return space, mutations
 
 
-def _scheduler(name: str, stop_timesteps: int, mutations: dict[str, Any]):
+def _scheduler(name: str, stop_timesteps: int, mutations: dict[str, Any], perturbation_interval: int | None):
     from ray.tune.schedulers import ASHAScheduler, FIFOScheduler, PopulationBasedTraining
 
     if name == "fifo":
@@ -168,7 +168,7 @@ def _scheduler(name: str, stop_timesteps: int, mutations: dict[str, Any]):
     # The first iterations report no env steps and no return yet: PBT waits for them (require_attrs off).
     return PopulationBasedTraining(
         time_attr=STEPS,
-        perturbation_interval=max(stop_timesteps // 8, 1),
+        perturbation_interval=perturbation_interval or max(stop_timesteps // 8, 1),
         hyperparam_mutations=mutations,
         require_attrs=False,
     )
@@ -195,10 +195,14 @@ def run_search(
     stop_timesteps: int,
     output: Path,
     resume: bool = False,
+    perturbation_interval: int | None = None,
 ) -> dict[str, Any]:
-    """Run (or resume) the search; returns what it writes to ``best_config.json``."""
+    """Run (or resume) the search; returns what it writes to ``best_config.json``. PBT exploits and
+    explores every ``perturbation_interval`` env steps (an eighth of ``stop_timesteps`` when None)."""
     if scheduler not in SCHEDULERS:
         raise UsageError(f"--scheduler {scheduler!r}; allowed values: {', '.join(SCHEDULERS)}")
+    if perturbation_interval is not None and scheduler != "pbt":
+        raise UsageError(f"--perturbation-interval is for --scheduler pbt, not {scheduler!r}")
     if scheduler == "pbt" and not terms:
         raise UsageError("--scheduler pbt needs at least one --search term to perturb")
     if scheduler == "pbt" and any(t.dist == "grid" for t in terms):
@@ -234,16 +238,17 @@ def run_search(
                 metric=METRIC,
                 mode="max",
                 num_samples=num_samples,
-                scheduler=_scheduler(scheduler, stop_timesteps, mutations),
+                scheduler=_scheduler(scheduler, stop_timesteps, mutations, perturbation_interval),
                 max_concurrent_trials=max_concurrent,
             ),
             run_config=tune.RunConfig(
                 name=EXPERIMENT_NAME,
                 storage_path=str(output),
                 stop={STEPS: stop_timesteps},
-                # PBT clones trials from their latest checkpoint: keep frequent ones.
+                # PBT saves the upper quantile's trials itself at every perturbation, and clones from those
+                # saves: the periodic ones need not be frequent, only kept long enough to be cloned.
                 checkpoint_config=tune.CheckpointConfig(
-                    checkpoint_at_end=True, num_to_keep=4 if pbt else 2, checkpoint_frequency=2 if pbt else 10
+                    checkpoint_at_end=True, num_to_keep=4 if pbt else 2, checkpoint_frequency=10
                 ),
                 verbose=1,
             ),

@@ -10,7 +10,9 @@ sizes (the VTracePPO preset's); APPO keeps its own loss settings otherwise. Writ
     python bench/learning.py --envs Hopper-v5 Ant-v5 --seeds 0 1 2   # any env drover train takes
 
 An env without a preset trains with the defaults of its space kind, as ``drover train --env ID`` does.
-Every minute of a run prints a progress line (env steps, steps/s, return).
+Every minute of a run prints a progress line (env steps, steps/s, return). A VTracePPO run ends with
+``drover evaluate``'s deterministic rollout (mean actions) of its final policy over ``--eval-episodes``
+held-out episodes, beside the final training return (episodes sampled with exploration).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ import json
 import math
 import os
 import platform
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,7 +33,9 @@ import matplotlib.pyplot as plt  # noqa: E402
 import ray  # noqa: E402
 
 import envs  # noqa: E402,F401  (registers the envs)
+from app.evaluate import evaluate  # noqa: E402
 from app.experiment import Experiment  # noqa: E402
+from app.train import save_checkpoint  # noqa: E402
 
 DEFAULT_ENVS = ("CartPole-v1", "Pendulum-v1", "Spider-v0")
 # The return each env counts as learned (issue goals for Hopper/Ant: 2,000 at 1M steps); None: no threshold.
@@ -44,11 +49,8 @@ THRESHOLDS: dict[str, float | None] = {
 DEFAULT_STEPS = {"CartPole-v1": 300_000, "Pendulum-v1": 500_000, "Spider-v0": 300_000}
 OTHER_ENV_STEPS = 1_000_000  # an env with no entry above
 PROGRESS_EVERY_S = 60.0
+COLORS = {"VTracePPO": "tab:blue", "APPO": "tab:orange", "SampleFactory": "tab:green"}
 RESULTS = Path(__file__).parent / "results"
-
-
-def vtrace_ppo_config(env: str, seed: int):
-    return Experiment(env=env, seed=seed).build_config()
 
 
 def appo_config(env: str, seed: int):
@@ -76,9 +78,11 @@ def appo_config(env: str, seed: int):
     return config
 
 
-def run(system: str, env: str, seed: int, max_steps: int) -> dict:
-    config = (vtrace_ppo_config if system == "VTracePPO" else appo_config)(env, seed)
+def run(system: str, env: str, seed: int, max_steps: int, eval_episodes: int) -> dict:
+    experiment = Experiment(env=env, seed=seed)
+    config = experiment.build_config() if system == "VTracePPO" else appo_config(env, seed)
     algo = config.build_algo()
+    eval_return = None
     curve, start, steps = [], time.perf_counter(), 0
     shown = start
     try:
@@ -96,6 +100,11 @@ def run(system: str, env: str, seed: int, max_steps: int) -> dict:
                     f"return {ret:.1f}",
                     flush=True,
                 )
+        wall_s = round(time.perf_counter() - start, 1)
+        if system == "VTracePPO" and eval_episodes:
+            with tempfile.TemporaryDirectory() as tmp:
+                final = Path(save_checkpoint(algo, experiment, Path(tmp) / "final"))
+                eval_return = evaluate(final, episodes=eval_episodes, deterministic=True)["episode_return_mean"]
     finally:
         algo.stop()
     threshold = THRESHOLDS.get(env)
@@ -107,10 +116,12 @@ def run(system: str, env: str, seed: int, max_steps: int) -> dict:
         "curve": curve,
         "best_return": max((c[2] for c in curve), default=None),
         "final_return": curve[-1][2] if curve else None,
+        "eval_return": None if eval_return is None else round(float(eval_return), 3),
+        "eval_episodes": eval_episodes if eval_return is not None else 0,
         "threshold": threshold,
         "steps_to_threshold": hit[0] if hit else None,
         "wall_s_to_threshold": hit[1] if hit else None,
-        "wall_s": round(time.perf_counter() - start, 1),
+        "wall_s": wall_s,
     }
 
 
@@ -123,7 +134,7 @@ def plot(rows: list[dict], path: Path) -> None:
                 continue
             steps, wall, ret = zip(*r["curve"], strict=True)
             label = f"{r['system']} seed {r['seed']}"
-            color = "tab:blue" if r["system"] == "VTracePPO" else "tab:orange"
+            color = COLORS.get(r["system"], "tab:grey")
             axes[0][j].plot(steps, ret, color=color, label=label, alpha=0.8)
             axes[1][j].plot(wall, ret, color=color, label=label, alpha=0.8)
         for i, xlabel in enumerate(("env steps", "wall time (s)")):
@@ -145,6 +156,7 @@ def main() -> None:
     parser.add_argument("--seeds", nargs="+", type=int, default=[0])
     parser.add_argument("--systems", nargs="+", default=["VTracePPO", "APPO"], choices=["VTracePPO", "APPO"])
     parser.add_argument("--steps", nargs="*", default=[], metavar="ENV=N", help="step budget per env")
+    parser.add_argument("--eval-episodes", type=int, default=10, help="deterministic episodes of the final policy")
     args = parser.parse_args()
     budgets = {**DEFAULT_STEPS, **{k: int(v) for k, v in (s.split("=") for s in args.steps)}}
     for env in args.envs:  # an unknown id: one line before Ray starts
@@ -166,7 +178,7 @@ def main() -> None:
         for env in args.envs:
             for seed in args.seeds:
                 for system in args.systems:
-                    row = run(system, env, seed, budgets.get(env, OTHER_ENV_STEPS))
+                    row = run(system, env, seed, budgets.get(env, OTHER_ENV_STEPS), args.eval_episodes)
                     rows.append(row)
                     print(
                         f"{env:12s} {system:10s} seed {seed}: best {row['best_return']}, steps to threshold "

@@ -108,8 +108,8 @@ def learning_table() -> str:
     data = _results("learning.json")
     lines = [
         "| env | threshold | system | seed | steps to threshold | s to threshold | best return | final return "
-        "| env steps run | wall s |",
-        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| final policy, deterministic | env steps run | wall s |",
+        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in sorted(data["results"], key=lambda r: (r["env"], r["system"] != "VTracePPO", r["seed"])):
         reached = r["steps_to_threshold"] is not None
@@ -118,11 +118,18 @@ def learning_table() -> str:
         run = _int(r["curve"][-1][0]) if r["curve"] else "–"
         lines.append(
             f"| {r['env']} | {_int(r['threshold'])} | {r['system']} | {r['seed']} | {steps} | {seconds} | "
-            f"{_int(r['best_return'])} | {_int(r['final_return'])} | {run} | {r['wall_s']:.0f} |"
+            f"{_int(r['best_return'])} | {_int(r['final_return'])} | {_eval(r)} | {run} | {r['wall_s']:.0f} |"
         )
     m = data["machine"]
     lines += ["", f"`bench/results/learning.json`: {m['cpus']} CPUs, Python {m['python']}."]
     return "\n".join(lines)
+
+
+def _eval(row: dict[str, Any]) -> str:
+    """The final policy's deterministic return over its evaluation episodes, or – where not measured."""
+    if row.get("eval_return") is None:
+        return "–"
+    return f"{_int(row['eval_return'])} ({row['eval_episodes']} ep.)"
 
 
 # Figures at 1M env steps to read beside ours: published (mean ± std over seeds), and the Sample Factory run
@@ -148,18 +155,20 @@ def learning_summary_table() -> str:
         return f"{m:,.0f} ± {sd:,.0f}"
 
     lines = [
-        "| env | system | seeds | final return | best return | wall s | published |",
-        "| --- | --- | ---: | ---: | ---: | ---: | --- |",
+        "| env | system | seeds | final return | final policy, deterministic | best return | wall s | published |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for (env, system), rows in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] != "VTracePPO")):
         finals = [r["final_return"] for r in rows if r["final_return"] is not None]
         bests = [r["best_return"] for r in rows if r["best_return"] is not None]
         if not finals:
             continue
+        evals = [r["eval_return"] for r in rows if r.get("eval_return") is not None]
         wall = sum(r["wall_s"] for r in rows) / len(rows)
+        deterministic = f"{mean_std(evals)} ({len(evals)} seeds)" if evals else "–"
         lines.append(
-            f"| {env} | {system} | {len(rows)} | {mean_std(finals)} | {mean_std(bests)} | {wall:,.0f} | "
-            f"{PUBLISHED.get(env, '')} |"
+            f"| {env} | {system} | {len(rows)} | {mean_std(finals)} | {deterministic} | {mean_std(bests)} | "
+            f"{wall:,.0f} | {PUBLISHED.get(env, '')} |"
         )
     return "\n".join(lines)
 

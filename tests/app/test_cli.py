@@ -48,6 +48,8 @@ ROOT = Path(__file__).resolve().parents[2]
         (["tune", "--env", "CartPole-v1", "--search", "lr=normal:0:1"], "DIST one of loguniform"),
         (["tune", "--env", "CartPole-v1", "--search", "lr=uniform:0.1:2"], "--search lr: 2.0 fails"),
         (["tune", "--env", "CartPole-v1", "--scheduler", "pbt"], "pbt needs at least one --search"),
+        (["tune", "--env", "CartPole-v1", "--perturbation-interval", "500"], "is for --scheduler pbt, not 'asha'"),
+        (["tune", "--env", "CartPole-v1", "--perturbation-interval", "0"], "--perturbation-interval '0'"),
         (["tune", "--env", "CartPole-v1", "--output", "/nonexistent", "--resume"], "--resume: no Tune experiment"),
         (["train", "--env", "CartPole-v1", "--stop-timesteps", "10", "--output", "/dev/null"], "is a file"),
         (["train", "--env", "CartPole-v1", "--stop-timesteps", "10", "--output", "/proc/drover"], "not writable"),

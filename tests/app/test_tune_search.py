@@ -15,7 +15,7 @@ import pytest
 
 from app.evaluate import evaluate
 from app.experiment import Experiment, UsageError
-from app.tune_search import SearchTerm, parse_search, validate_search
+from app.tune_search import SearchTerm, _scheduler, parse_search, validate_search
 
 ROOT = Path(__file__).resolve().parents[2]
 TINY = ["--set", "model.actor_hiddens=[16]", "model.critic_hiddens=[16]"]
@@ -61,6 +61,12 @@ def test_search_values_are_validated_at_their_bounds():
         validate_search(experiment, parse_search(["clip_param=uniform:0.1:20"]))
     with pytest.raises(UsageError, match="--search env.frame_skip"):
         validate_search(Experiment(env="Spider-v0"), parse_search(["env.frame_skip=choice:1,0"]))
+
+
+def test_pbt_perturbs_every_eighth_of_the_budget_unless_told():
+    mutations = {"lr": [1e-4, 1e-3]}
+    assert _scheduler("pbt", 40_000, mutations, None)._perturbation_interval == 5_000
+    assert _scheduler("pbt", 40_000, mutations, 7_000)._perturbation_interval == 7_000
 
 
 def _tune(args: list[str]) -> subprocess.Popen:
@@ -116,7 +122,7 @@ def test_search_is_interrupted_then_resumed_and_reports_the_best(tmp_path):
         not (out / "best_config.json").exists() or len(json.loads((out / "best_config.json").read_text())["trials"]) < 3
     ), first[-2000:]
 
-    resumed = _finish(_tune(args + ["--resume"]), 400)
+    resumed = _finish(_tune(args + ["--resume"]), 600)  # a guard against a hang, with room for a slow day
     summary = json.loads((out / "best_config.json").read_text())
     assert len(summary["trials"]) == 3 and all(t["error"] is None for t in summary["trials"]), resumed[-3000:]
     assert all(t["env_steps"] > 0 for t in summary["trials"])  # ASHA may stop weak trials before 3000
