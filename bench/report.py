@@ -111,7 +111,7 @@ def learning_table() -> str:
         "| final policy, deterministic | env steps run | wall s |",
         "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
-    for r in sorted(data["results"], key=lambda r: (r["env"], r["system"] != "VTracePPO", r["seed"])):
+    for r in sorted(data["results"], key=lambda r: (_task(r["env"]), r["system"] != "VTracePPO", r["seed"])):
         reached = r["steps_to_threshold"] is not None
         steps = _int(r["steps_to_threshold"]) if reached else "not reached"
         seconds = f"{r['wall_s_to_threshold']:.0f}" if reached else "–"
@@ -135,9 +135,14 @@ def _eval(row: dict[str, Any]) -> str:
 # Figures at 1M env steps to read beside ours: published (mean ± std over seeds), and the Sample Factory run
 # of the issue that asked for this table (its own MuJoCo defaults, 2 workers × 8 envs).
 PUBLISHED = {
-    "Hopper-v5": "CleanRL PPO (v4): 2,383 ± 272; Sample Factory 2.1.1 (v4, 1 seed, this machine): 938",
-    "Ant-v5": "SB3 rl-zoo tuned PPO (v4): 1,327 ± 452; Sample Factory 2.1.1 (v4, 1 seed, this machine): 960",
+    "Hopper-v5": "CleanRL PPO (v4): 2,383 ± 272",
+    "Ant-v5": "SB3 rl-zoo tuned PPO (v4): 1,327 ± 452",
 }
+
+
+def _task(env: str) -> str:
+    """The env id without its version: Sample Factory's v4 rows sort beside the v5 ones."""
+    return env.rsplit("-v", 1)[0]
 
 
 def learning_summary_table() -> str:
@@ -158,7 +163,7 @@ def learning_summary_table() -> str:
         "| env | system | seeds | final return | final policy, deterministic | best return | wall s | published |",
         "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
-    for (env, system), rows in sorted(groups.items(), key=lambda kv: (kv[0][0], kv[0][1] != "VTracePPO")):
+    for (env, system), rows in sorted(groups.items(), key=lambda kv: (_task(kv[0][0]), kv[0][1] != "VTracePPO")):
         finals = [r["final_return"] for r in rows if r["final_return"] is not None]
         bests = [r["best_return"] for r in rows if r["best_return"] is not None]
         if not finals:

@@ -68,12 +68,12 @@ def _kill_the_runner_once(proc, progress: Path, after_steps: int, timeout: float
 def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_had(tmp_path, capsys, monkeypatch):
     """kill -9 of the only env runner: RLlib restarts the actor, it rebuilds its env and pulls the current
     weights and filter state, training continues, the restart is reported (bench/drills.py: ten). Then
-    ``--resume`` from the run's last periodic checkpoint: refused for another env or other settings before
+    ``--resume`` from one of its periodic checkpoints: refused for another env or other settings before
     Ray starts; otherwise it carries on at the return it had (weights, connector state, step count)."""
     first = tmp_path / "first"
     proc = _drover(
         ["train", "--env", "CartPole-v1", "--seed", "0", "--stop-timesteps", "60000", "--output", str(first)]
-        + ["--checkpoint-every", "1", "--keep-checkpoints", "1", "--set", *TINY, "normalize_observations=true"]
+        + ["--checkpoint-every", "1", "--keep-checkpoints", "2", "--set", *TINY, "normalize_observations=true"]
     )
     try:
         return_at_kill, kill_steps = _kill_the_runner_once(proc, first / "progress.csv", after_steps=20_000)
@@ -94,10 +94,18 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     level = sum(before_kill) / len(before_kill)  # one row swings ×2 (a CI run read 133 at a peak)
     assert sum(after_kill) / len(after_kill) > max(40, 0.5 * level), (return_at_kill, before_kill, after_kill)
 
-    periodic = sorted((first / "checkpoints").glob("iter_*"))[-1]  # as if the run had been killed after it
+    # Resume from the kept checkpoint (the newest two and the best) whose policy plays best, its level
+    # measured on the checkpoint itself (stochastic, as the runners act): this config's CartPole return
+    # can halve within two iterations and come back (the learning's doing, not the restore's), so the
+    # return of the iterations around a checkpoint is not the level of the policy in it.
+    from app.evaluate import evaluate
+
+    levels = {p: evaluate(p, episodes=20)["episode_return_mean"] for p in (first / "checkpoints").glob("iter_*")}
+    periodic = max(levels, key=lambda p: levels[p])
+    level = levels[periodic]
+    assert level > 80, levels  # it learned (random play: ~22)
     at = int(periodic.name.split("_")[1])
-    near = _returns(rows[max(at - 5, 0) : at])
-    before = sum(near) / len(near)  # the level it played at around the checkpoint
+    capsys.readouterr()
 
     # another env or other settings: one line, exit 2, nothing started
     import app.train
@@ -119,14 +127,14 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     steps_at_checkpoint = int(rows[at - 1]["env_steps"])
     _run(
         ["train", "--env", "CartPole-v1", "--seed", "0", "--resume", str(periodic), "--output", str(second)]
-        + ["--stop-timesteps", str(steps_at_checkpoint + 15_000), "--set", *common]
+        + ["--stop-timesteps", str(steps_at_checkpoint + 6_000), "--set", *common]
     )
     resumed = list(csv.DictReader(open(second / "progress.csv")))
-    after = sum(_returns(resumed)) / len(resumed)  # ~5 iterations of ~3k steps: one alone swings ×2
-    # within noise of the return around the checkpoint (a fresh start learns CartPole too fast for its
-    # mean over these steps to tell a resume from a restart; the restored filter and random state are
-    # compared exactly in tests/algorithms/vtrace_ppo/test_vtrace_ppo.py); the counters carry on
-    assert after > max(40, 0.5 * before), (before, _returns(resumed))
+    # The first iteration's episodes are played by the restored weights and filter: far above random,
+    # where lost weights play at ~22 and a lost filter no better. Near the checkpoint's level, not at it:
+    # the learner's first updates already reach the runners during that iteration, which can read half
+    # the checkpoint's evaluated return and the next iteration all of it. The counters carry on.
+    assert float(resumed[0]["episode_return_mean"]) > max(40, 0.4 * level), (level, _returns(resumed))
     assert int(resumed[0]["env_steps"]) > steps_at_checkpoint  # the step count continues
     assert int(resumed[0]["learner_updates"]) > int(rows[at - 1]["learner_updates"])  # and the learner's
     result = json.loads((second / "result.json").read_text())
