@@ -126,24 +126,28 @@ def run(system: str, env: str, seed: int, max_steps: int, eval_episodes: int) ->
 
 
 def plot(rows: list[dict], path: Path) -> None:
-    envs_ = sorted({r["env"] for r in rows})
-    fig, axes = plt.subplots(2, len(envs_), figsize=(5 * len(envs_), 7), squeeze=False, constrained_layout=True)
-    for j, env in enumerate(envs_):
-        for r in (r for r in rows if r["env"] == env):
+    """One column per task; an env's versions (Sample Factory's v4 MuJoCo envs beside v5) share it."""
+    tasks = sorted({r["env"].rsplit("-v", 1)[0] for r in rows})
+    fig, axes = plt.subplots(2, len(tasks), figsize=(5 * len(tasks), 7), squeeze=False, constrained_layout=True)
+    for j, task in enumerate(tasks):
+        group = [r for r in rows if r["env"].rsplit("-v", 1)[0] == task]
+        versions = sorted({r["env"] for r in group})
+        for r in group:
             if not r["curve"]:
                 continue
             steps, wall, ret = zip(*r["curve"], strict=True)
-            label = f"{r['system']} seed {r['seed']}"
+            label = f"{r['system']} seed {r['seed']}" + (f" ({r['env']})" if len(versions) > 1 else "")
             color = COLORS.get(r["system"], "tab:grey")
             axes[0][j].plot(steps, ret, color=color, label=label, alpha=0.8)
             axes[1][j].plot(wall, ret, color=color, label=label, alpha=0.8)
+        threshold = next((THRESHOLDS[e] for e in versions if THRESHOLDS.get(e) is not None), None)
         for i, xlabel in enumerate(("env steps", "wall time (s)")):
             ax = axes[i][j]
-            if THRESHOLDS.get(env) is not None:
-                ax.axhline(THRESHOLDS[env], color="grey", linestyle="--", linewidth=1)
+            if threshold is not None:
+                ax.axhline(threshold, color="grey", linestyle="--", linewidth=1)
             ax.set_xlabel(xlabel)
             ax.set_ylabel("episode return (mean)")
-            ax.set_title(env)
+            ax.set_title(" / ".join(versions))
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
     fig.savefig(path, dpi=100)
