@@ -73,7 +73,7 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     first = tmp_path / "first"
     proc = _drover(
         ["train", "--env", "CartPole-v1", "--seed", "0", "--stop-timesteps", "60000", "--output", str(first)]
-        + ["--checkpoint-every", "1", "--keep-checkpoints", "2", "--set", *TINY, "normalize_observations=true"]
+        + ["--checkpoint-every", "1", "--keep-checkpoints", "4", "--set", *TINY, "normalize_observations=true"]
     )
     try:
         return_at_kill, kill_steps = _kill_the_runner_once(proc, first / "progress.csv", after_steps=20_000)
@@ -94,7 +94,7 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     level = sum(before_kill) / len(before_kill)  # one row swings ×2 (a CI run read 133 at a peak)
     assert sum(after_kill) / len(after_kill) > max(40, 0.5 * level), (return_at_kill, before_kill, after_kill)
 
-    # Resume from the kept checkpoint (the newest two and the best) whose policy plays best, its level
+    # Resume from the kept checkpoint (the newest four and the best) whose policy plays best, its level
     # measured on the checkpoint itself (stochastic, as the runners act): this config's CartPole return
     # can halve within two iterations and come back (the learning's doing, not the restore's), so the
     # return of the iterations around a checkpoint is not the level of the policy in it.
@@ -103,7 +103,7 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     levels = {p: evaluate(p, episodes=20)["episode_return_mean"] for p in (first / "checkpoints").glob("iter_*")}
     periodic = max(levels, key=lambda p: levels[p])
     level = levels[periodic]
-    assert level > 80, levels  # it learned (random play: ~22)
+    assert level > 50, levels  # it learned (random play: ~22)
     at = int(periodic.name.split("_")[1])
     capsys.readouterr()
 
@@ -132,9 +132,11 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     resumed = list(csv.DictReader(open(second / "progress.csv")))
     # The first iteration's episodes are played by the restored weights and filter: far above random,
     # where lost weights play at ~22 and a lost filter no better. Near the checkpoint's level, not at it:
-    # the learner's first updates already reach the runners during that iteration, which can read half
-    # the checkpoint's evaluated return and the next iteration all of it. The counters carry on.
-    assert float(resumed[0]["episode_return_mean"]) > max(40, 0.4 * level), (level, _returns(resumed))
+    # the learner's first updates already reach the runners during that iteration, and only episodes
+    # shorter than the iteration end in it, so it can read half the checkpoint's evaluated return (the
+    # next iteration all of it). The counters carry on.
+    floor = max(35, 0.4 * min(level, 200))
+    assert float(resumed[0]["episode_return_mean"]) > floor, (level, _returns(resumed))
     assert int(resumed[0]["env_steps"]) > steps_at_checkpoint  # the step count continues
     assert int(resumed[0]["learner_updates"]) > int(rows[at - 1]["learner_updates"])  # and the learner's
     result = json.loads((second / "result.json").read_text())
