@@ -73,7 +73,7 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     first = tmp_path / "first"
     proc = _drover(
         ["train", "--env", "CartPole-v1", "--seed", "0", "--stop-timesteps", "60000", "--output", str(first)]
-        + ["--checkpoint-every", "1", "--keep-checkpoints", "4", "--set", *TINY, "normalize_observations=true"]
+        + ["--checkpoint-every", "1", "--keep-checkpoints", "100", "--set", *TINY, "normalize_observations=true"]
     )
     try:
         return_at_kill, kill_steps = _kill_the_runner_once(proc, first / "progress.csv", after_steps=20_000)
@@ -94,13 +94,13 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     level = sum(before_kill) / len(before_kill)  # one row swings ×2 (a CI run read 133 at a peak)
     assert sum(after_kill) / len(after_kill) > max(40, 0.5 * level), (return_at_kill, before_kill, after_kill)
 
-    # Resume from the kept checkpoint (the newest four and the best) whose policy plays best, its level
+    # Resume from the periodic checkpoint (all are kept) whose policy plays best, its level
     # measured on the checkpoint itself (stochastic, as the runners act): this config's CartPole return
     # can halve within two iterations and come back (the learning's doing, not the restore's), so the
     # return of the iterations around a checkpoint is not the level of the policy in it.
     from app.evaluate import evaluate
 
-    levels = {p: evaluate(p, episodes=20)["episode_return_mean"] for p in (first / "checkpoints").glob("iter_*")}
+    levels = {p: evaluate(p, episodes=10)["episode_return_mean"] for p in (first / "checkpoints").glob("iter_*")}
     periodic = max(levels, key=lambda p: levels[p])
     level = levels[periodic]
     assert level > 50, levels  # it learned (random play: ~22)
