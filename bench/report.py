@@ -132,8 +132,7 @@ def _eval(row: dict[str, Any]) -> str:
     return f"{_int(row['eval_return'])} ({row['eval_episodes']} ep.)"
 
 
-# Figures at 1M env steps to read beside ours: published (mean ± std over seeds), and the Sample Factory run
-# of the issue that asked for this table (its own MuJoCo defaults, 2 workers × 8 envs).
+# Published figures at 1M env steps (mean ± std over seeds) to read beside ours; Sample Factory has rows of its own.
 PUBLISHED = {
     "Hopper-v5": "CleanRL PPO (v4): 2,383 ± 272",
     "Ant-v5": "SB3 rl-zoo tuned PPO (v4): 1,327 ± 452",
