@@ -15,7 +15,8 @@ from app.metrics import IterationMetrics
 GAUGES: dict[str, tuple[str, str]] = {
     "drover_env_steps_per_s": ("env_steps_per_s", "Env steps sampled per second"),
     "drover_env_steps_total": ("env_steps", "Env steps sampled since the start"),
-    "drover_episode_return_mean": ("episode_return_mean", "Mean return of recent episodes"),
+    "drover_episode_return_mean": ("episode_return_mean", "Mean return of the episodes that ended this iteration"),
+    "drover_episode_return_mean_last_100": ("episode_return_mean_last_100", "Mean return of the last 100 episodes"),
     "drover_policy_lag_mean": ("policy_lag_mean", "Mean learner updates between sampling and training a step"),
     "drover_policy_lag_max": ("policy_lag_max", "Largest policy lag in the last train batch"),
     "drover_learner_queue_depth": ("learner_queue_depth", "Batches waiting in the learner's sample queue"),

@@ -3,10 +3,13 @@
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import asdict, dataclass
 from typing import Any
 
 MODULE = "default_policy"
+# Episodes behind ``episode_return_mean_last_100`` (Sample Factory's and the gym benchmarks' "average return").
+SMOOTHING_EPISODES = 100
 # Env steps dropped since the start, by where: the learner's drop-oldest queue, steps older than
 # ``max_policy_lag``, batches RLlib's LearnerGroup did not hand to busy remote learners, the Redis
 # list's drop-oldest trim.
@@ -66,19 +69,47 @@ class IterationMetrics:
     non_finite_env_steps: int = 0  # NaN/inf observations or rewards repaired by the runners
     env_runner_restarts: int = 0  # remote env runners restarted after a failure (lifetime)
     env_step_failures: int = 0  # env steps that raised (that sub-env rebuilt each time; lifetime)
+    # The mean return of the last SMOOTHING_EPISODES episodes, across iterations: RLlib's
+    # ``episode_return_mean`` is the mean of the episodes that ended in this iteration only.
+    episode_return_mean_last_100: float = math.nan
 
     def row(self) -> dict[str, Any]:
         return asdict(self)
 
 
+class RecentReturns:
+    """The mean return of the last ``n`` episodes, from per-iteration means and episode counts: the
+    newest iterations' means weighted by their counts, the oldest one kept cut to the part within ``n``."""
+
+    def __init__(self, n: int = SMOOTHING_EPISODES) -> None:
+        self.n = n
+        self._iterations: deque[tuple[float, float]] = deque()  # (mean return, episodes), oldest first
+
+    def add(self, mean_return: float, episodes: float) -> None:
+        self._iterations.append((mean_return, float(episodes) if episodes >= 1 else 1.0))
+        while sum(c for _, c in self._iterations) - self._iterations[0][1] >= self.n:
+            self._iterations.popleft()
+
+    def mean(self) -> float:
+        if not self._iterations:
+            return math.nan
+        newer = sum(c for _, c in list(self._iterations)[1:])
+        (oldest, count), *rest = self._iterations
+        weights = [min(count, self.n - newer)] + [c for _, c in rest]
+        values = [oldest] + [r for r, _ in rest]
+        return sum(w * v for w, v in zip(weights, values, strict=True)) / sum(weights)
+
+
 class MetricsTracker:
-    """Carries the last known return across iterations in which no episode finished."""
+    """Carries the last known return across iterations in which no episode finished, and the mean over
+    the last ``SMOOTHING_EPISODES`` episodes."""
 
     def __init__(self, start_steps: int = 0) -> None:
         """``start_steps``: the lifetime env steps already done when this run starts (a resumed run)."""
         self.last_return = math.nan
         self.best_return = -math.inf
         self.last_len = math.nan
+        self.recent = RecentReturns()
         self.start_steps = start_steps
         self._last = (0.0, start_steps, 0)
 
@@ -89,6 +120,7 @@ class MetricsTracker:
             self.last_return = ret
             self.best_return = max(self.best_return, ret)
             self.last_len = _get(result, "env_runners", "episode_len_mean")
+            self.recent.add(ret, _get(result, "env_runners", "num_episodes", default=1.0))
         updates = int(_get(result, "learners", "__all_modules__", "num_learner_updates", default=0.0) or 0)
         last_wall, last_steps, last_updates = self._last
         elapsed = max(wall_s - last_wall, 1e-9)
@@ -120,4 +152,5 @@ class MetricsTracker:
             non_finite_env_steps=int(_get(result, "env_runners", "num_env_steps_non_finite", default=0)),
             env_runner_restarts=int(_get(result, "fault_tolerance", "num_remote_worker_restarts", default=0)),
             env_step_failures=int(_get(result, "env_runners", "num_env_step_failures", default=0)),
+            episode_return_mean_last_100=self.recent.mean(),
         )

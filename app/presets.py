@@ -46,7 +46,14 @@ PRESETS: dict[str, dict[str, Preset]] = {
         "default": {
             "env_config": {},
             "env_runners": {"num_envs_per_env_runner": 8, "rollout_fragment_length": 32},
-            "training": {"lr": 3e-4, "train_batch_size_per_learner": 512, "num_epochs": 4, "minibatch_size": 128},
+            # τ = 0.3: π_prox an EWMA of the policy (docs/benchmarks.md#cartpole-holding-the-return)
+            "training": {
+                "lr": 3e-4,
+                "train_batch_size_per_learner": 512,
+                "num_epochs": 4,
+                "minibatch_size": 128,
+                "tau": 0.3,
+            },
             "model": _SMALL_MLP,
             "stop_timesteps": 300_000,
         },

@@ -24,9 +24,14 @@ def format_eta(seconds: float) -> str:
 
 
 def progress_line(m: IterationMetrics, eta_s: float) -> str:
-    """``iter 12 | 45,056 steps | 3,012 steps/s | return 123.4 (best 150.2) | lag 1.5 | ETA 1m20s``."""
+    """``iter 12 | 45,056 steps | 3,012 steps/s | return 123.4 (last 100 110.2, best 150.2) | lag 1.5 | ETA 1m20s``."""
     ret = "n/a" if math.isnan(m.episode_return_mean) else f"{m.episode_return_mean:.1f}"
-    best = "" if math.isnan(m.best_episode_return_mean) else f" (best {m.best_episode_return_mean:.1f})"
+    notes = [
+        f"{label} {value:.1f}"
+        for label, value in (("last 100", m.episode_return_mean_last_100), ("best", m.best_episode_return_mean))
+        if not math.isnan(value)
+    ]
+    best = f" ({', '.join(notes)})" if notes else ""
     lag = "n/a" if math.isnan(m.policy_lag_mean) else f"{m.policy_lag_mean:.1f}"
     faults = [
         f"{n:,} {what}"

@@ -35,6 +35,7 @@ import ray  # noqa: E402
 import envs  # noqa: E402,F401  (registers the envs)
 from app.evaluate import evaluate  # noqa: E402
 from app.experiment import Experiment  # noqa: E402
+from app.metrics import RecentReturns  # noqa: E402
 from app.train import save_checkpoint  # noqa: E402
 
 DEFAULT_ENVS = ("CartPole-v1", "Pendulum-v1", "Spider-v0")
@@ -84,6 +85,7 @@ def run(system: str, env: str, seed: int, max_steps: int, eval_episodes: int) ->
     algo = config.build_algo()
     eval_return = None
     curve, start, steps = [], time.perf_counter(), 0
+    recent = RecentReturns()
     shown = start
     try:
         while steps < max_steps:
@@ -92,6 +94,7 @@ def run(system: str, env: str, seed: int, max_steps: int, eval_episodes: int) ->
             ret = result["env_runners"].get("episode_return_mean", math.nan)
             if not math.isnan(ret):
                 curve.append((steps, round(time.perf_counter() - start, 2), round(float(ret), 3)))
+                recent.add(float(ret), result["env_runners"].get("num_episodes", 1) or 1)
             now = time.perf_counter()
             if now - shown >= PROGRESS_EVERY_S:
                 shown = now
@@ -116,6 +119,7 @@ def run(system: str, env: str, seed: int, max_steps: int, eval_episodes: int) ->
         "curve": curve,
         "best_return": max((c[2] for c in curve), default=None),
         "final_return": curve[-1][2] if curve else None,
+        "final_return_last_100": None if math.isnan(recent.mean()) else round(recent.mean(), 3),
         "eval_return": None if eval_return is None else round(float(eval_return), 3),
         "eval_episodes": eval_episodes if eval_return is not None else 0,
         "threshold": threshold,

@@ -108,8 +108,8 @@ def learning_table() -> str:
     data = _results("learning.json")
     lines = [
         "| env | threshold | system | seed | steps to threshold | s to threshold | best return | final return "
-        "| final policy, deterministic | env steps run | wall s |",
-        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+        "| final, last 100 episodes | final policy, deterministic | env steps run | wall s |",
+        "| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
     ]
     for r in sorted(data["results"], key=lambda r: (_task(r["env"]), r["system"] != "VTracePPO", r["seed"])):
         reached = r["steps_to_threshold"] is not None
@@ -118,7 +118,8 @@ def learning_table() -> str:
         run = _int(r["curve"][-1][0]) if r["curve"] else "–"
         lines.append(
             f"| {r['env']} | {_int(r['threshold'])} | {r['system']} | {r['seed']} | {steps} | {seconds} | "
-            f"{_int(r['best_return'])} | {_int(r['final_return'])} | {_eval(r)} | {run} | {r['wall_s']:.0f} |"
+            f"{_int(r['best_return'])} | {_int(r['final_return'])} | {_int(r.get('final_return_last_100'))} | "
+            f"{_eval(r)} | {run} | {r['wall_s']:.0f} |"
         )
     m = data["machine"]
     lines += ["", f"`bench/results/learning.json`: {m['cpus']} CPUs, Python {m['python']}."]
@@ -139,9 +140,55 @@ PUBLISHED = {
 }
 
 
+def _seeds(n: int) -> str:
+    return f"{n} seed{'s' * (n != 1)}"
+
+
 def _task(env: str) -> str:
     """The env id without its version: Sample Factory's v4 rows sort beside the v5 ones."""
     return env.rsplit("-v", 1)[0]
+
+
+def mean_std(xs: list[float]) -> str:
+    """``mean ± sample std`` (the mean alone for one value)."""
+    m = sum(xs) / len(xs)
+    if len(xs) == 1:
+        return f"{m:,.0f}"
+    sd = (sum((x - m) ** 2 for x in xs) / (len(xs) - 1)) ** 0.5
+    return f"{m:,.0f} ± {sd:,.0f}"
+
+
+# README's learning table: the tasks, Drover's env id for each, and the goal at 1M env steps.
+README_TASKS = (("Hopper", "Hopper-v5", 2000), ("Ant", "Ant-v5", 2000), ("CartPole", "CartPole-v1", None))
+
+
+def readme_learning_table() -> str:
+    """README's learning table: per task, each system's final return (the mean of its last 100 episodes
+    where measured, else its last iteration's), mean ± std over its seeds, beside published figures."""
+    rows = _results("learning.json")["results"]
+
+    def cell(task: str, env: str, system: str) -> str:
+        runs = [r for r in rows if _task(r["env"]) == task and r["system"] == system]
+        smoothed = [r["final_return_last_100"] for r in runs if r.get("final_return_last_100") is not None]
+        finals = smoothed or [r["final_return"] for r in runs if r["final_return"] is not None]
+        if not finals:
+            return "–"
+        how = "" if smoothed else ", last iteration"
+        other = sorted({r["env"] for r in runs} - {env})
+        where = f"{', '.join(other)}, " if other else ""
+        return f"{mean_std(finals)} ({where}{_seeds(len(finals))}{how})"
+
+    lines = [
+        "| task, 1M env steps (CartPole 300k) | goal | Drover VTracePPO | stock RLlib APPO | Sample Factory 2.1.1 | "
+        "published |",
+        "| --- | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for task, env, goal in README_TASKS:
+        lines.append(
+            f"| {env} | {_int(goal)} | {cell(task, env, 'VTracePPO')} | {cell(task, env, 'APPO')} | "
+            f"{cell(task, env, 'SampleFactory')} | {PUBLISHED.get(env, '–')} |"
+        )
+    return "\n".join(lines)
 
 
 def learning_summary_table() -> str:
@@ -151,16 +198,10 @@ def learning_summary_table() -> str:
     for r in data["results"]:
         groups.setdefault((r["env"], r["system"]), []).append(r)
 
-    def mean_std(xs: list[float]) -> str:
-        m = sum(xs) / len(xs)
-        if len(xs) == 1:
-            return f"{m:,.0f}"
-        sd = (sum((x - m) ** 2 for x in xs) / (len(xs) - 1)) ** 0.5
-        return f"{m:,.0f} ± {sd:,.0f}"
-
     lines = [
-        "| env | system | seeds | final return | final policy, deterministic | best return | wall s | published |",
-        "| --- | --- | ---: | ---: | ---: | ---: | ---: | --- |",
+        "| env | system | seeds | final return | final, last 100 episodes | final policy, deterministic | best return "
+        "| wall s | published |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | --- |",
     ]
     for (env, system), rows in sorted(groups.items(), key=lambda kv: (_task(kv[0][0]), kv[0][1] != "VTracePPO")):
         finals = [r["final_return"] for r in rows if r["final_return"] is not None]
@@ -168,11 +209,13 @@ def learning_summary_table() -> str:
         if not finals:
             continue
         evals = [r["eval_return"] for r in rows if r.get("eval_return") is not None]
+        last_100 = [r["final_return_last_100"] for r in rows if r.get("final_return_last_100") is not None]
         wall = sum(r["wall_s"] for r in rows) / len(rows)
-        deterministic = f"{mean_std(evals)} ({len(evals)} seeds)" if evals else "–"
+        deterministic = f"{mean_std(evals)} ({_seeds(len(evals))})" if evals else "–"
+        smoothed = f"{mean_std(last_100)} ({_seeds(len(last_100))})" if last_100 else "–"
         lines.append(
-            f"| {env} | {system} | {len(rows)} | {mean_std(finals)} | {deterministic} | {mean_std(bests)} | "
-            f"{wall:,.0f} | {PUBLISHED.get(env, '')} |"
+            f"| {env} | {system} | {len(rows)} | {mean_std(finals)} | {smoothed} | {deterministic} | "
+            f"{mean_std(bests)} | {wall:,.0f} | {PUBLISHED.get(env, '')} |"
         )
     return "\n".join(lines)
 
@@ -383,6 +426,7 @@ REGIONS: dict[tuple[str, str], Callable[[], str]] = {
     ("benchmarks.md", "drills"): drills_table,
     ("benchmarks.md", "soak"): soak_table,
     (README, "driving-summary"): driving_summary_table,
+    (README, "learning-summary"): readme_learning_table,
 }
 
 

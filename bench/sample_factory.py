@@ -81,6 +81,7 @@ def run(env: str, seed: int, steps: int, workers: int, envs_per_worker: int) -> 
         "curve": curve,
         "best_return": max((c[2] for c in curve), default=None),
         "final_return": curve[-1][2] if curve else None,
+        "final_return_last_100": curve[-1][2] if curve else None,  # its log's figure is already that mean
         "eval_return": None,
         "eval_episodes": 0,
         "threshold": THRESHOLD,

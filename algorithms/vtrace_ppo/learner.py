@@ -3,16 +3,19 @@
 Per train batch (trajectory chunks of ``rollout_fragment_length`` steps, each followed by one
 bootstrap-only step that RLlib appends, ``LOSS_MASK`` = 0 there):
 
-1. Before the first pass, ``π_prox`` = the current policy's log-probabilities of the taken actions
-   (no gradient) and the policy lag ``n_updates − version(weights that sampled the step)``; steps
+1. Before the first pass, ``π_prox``'s log-probabilities of the taken actions (no gradient): the
+   current policy's (``tau`` = 1), or those of the proximal policy whose weights follow the policy's as
+   an EWMA, ``θ_prox ← τ θ + (1 − τ) θ_prox`` after every update (Hilton et al. 2021, "Batch
+   size-invariance for policy optimization"), so that the clip also bounds the drift over several
+   batches; and the policy lag ``n_updates − version(weights that sampled the step)``; steps
    older than ``max_policy_lag`` get weight 0 and are counted as dropped.
 2. Each of ``num_epochs`` passes: V-trace (``algorithms.ops.vtrace``) with target ``π_prox``, behaviour
    ``μ``, values ``V = σ v_φ + μ_V``; loss ``algorithms.ops.losses`` (clipped surrogate on the
    (normalised) ``A^pg``, value loss on PopArt-normalised ``v_s``, entropy bonus, optional KL). With
    ``shuffle_batch_per_epoch`` V-trace runs once in step 1 (batch-start critic) and the passes take
    minibatches of shuffled single steps.
-3. After the update: PopArt statistics move toward the batch's ``v_s`` (outputs preserved), and the
-   KL coefficient adapts toward ``kl_target``.
+3. After the update: PopArt statistics move toward the batch's ``v_s`` (outputs preserved), the
+   KL coefficient adapts toward ``kl_target``, and ``θ_prox`` takes its EWMA step.
 """
 
 from __future__ import annotations
@@ -28,6 +31,7 @@ from ray.rllib.core.columns import Columns
 from ray.rllib.core.learner.learner import Learner
 from ray.rllib.core.learner.torch.torch_learner import TorchLearner
 from ray.rllib.core.learner.training_data import TrainingData
+from ray.rllib.core.learner.utils import make_target_network, update_target_network
 from ray.rllib.utils.annotations import override
 from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
 
@@ -44,6 +48,7 @@ from algorithms.rllib_compat import IMPALALearnerInternals, make_time_major
 from algorithms.transport.learner_queue import DropOldestQueue
 
 PROX_LOGP = "prox_logp"
+PROX_POLICY = "prox_policy"  # the learner state's key of the EWMA proximal policies' weights
 POLICY_LAG = "policy_lag"
 FRESH = "fresh"
 # With shuffle_batch_per_epoch: the V-trace targets and the batch-start values, per step.
@@ -131,6 +136,7 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
         self._popart: dict[str, PopArt] = {}
         self._kl_coeff: dict[str, float] = {}
         self._batch_stats: dict[str, BatchStatistics] = {}
+        self._prox: dict[str, torch.nn.Module] = {}
         self._queue_dropped_logged = 0
 
     @override(TorchLearner)
@@ -184,7 +190,9 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
     def _prepare_batch(self, mid: str, b: Any) -> None:
         cfg = self.config.get_config_for_module(mid)
         module = self.module[mid].unwrapped()
-        inputs = module.forward_inference(b)[Columns.ACTION_DIST_INPUTS]  # actor only: no critic pass needed
+        prox = self._prox_policy(mid)
+        # actor only: no critic pass needed
+        inputs = (prox or module).forward_inference(b)[Columns.ACTION_DIST_INPUTS]
         dist = module.get_train_action_dist_cls().from_logits(inputs)
         b[PROX_LOGP] = dist.logp(b[Columns.ACTIONS]).detach()
         mask = b[Columns.LOSS_MASK].bool()
@@ -326,7 +334,19 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
                 popart.update(targets, module.value_mean, module.value_std, module.value_head)
             if cfg.use_kl_loss:
                 self._kl_coeff[mid] = adapt_kl_coeff(self._kl_coeff.get(mid, cfg.kl_coeff), kl, cfg.kl_target)
+            prox = self._prox_policy(mid)
+            if prox is not None:
+                update_target_network(main_net=module, target_net=prox, tau=cfg.tau)
         self.fold_dropped_batches()
+
+    def _prox_policy(self, mid: str) -> torch.nn.Module | None:
+        """The EWMA proximal policy of module ``mid`` (a weight copy of the whole module, made from its
+        current weights on first use), or None with ``tau`` = 1, where ``π_prox`` is the module itself."""
+        if self.config.get_config_for_module(mid).tau >= 1.0:
+            return None
+        if mid not in self._prox:
+            self._prox[mid] = make_target_network(self.module[mid].unwrapped())
+        return self._prox[mid]
 
     # --- state, read or set while the learner thread trains ----------------------------------------
     @override(TorchLearner)
@@ -354,12 +374,21 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
         with self.model_lock:  # re-entrant: the learner thread takes it too, around its own get_state
             state = super().get_state(*args, **kwargs)
         state["kl_coeff"] = dict(self._kl_coeff)
+        components = args[0] if args else kwargs.get("components")
+        if self._check_component(PROX_POLICY, components, kwargs.get("not_components")):
+            state[PROX_POLICY] = {mid: {k: v.cpu() for k, v in p.state_dict().items()} for mid, p in self._prox.items()}
         return state
 
     @override(Learner)
     def set_state(self, state: dict[str, Any]) -> None:
         with self.model_lock:
             super().set_state(state)
+            for mid, weights in state.get(PROX_POLICY, {}).items():
+                if mid in self.module.keys():
+                    self._prox.pop(mid, None)
+                    prox = self._prox_policy(mid)
+                    if prox is not None:
+                        prox.load_state_dict(weights)
         self._kl_coeff.update(state.get("kl_coeff", {}))
 
     @override(Learner)

@@ -96,6 +96,13 @@ SETTINGS: tuple[Setting, ...] = (
     ),
     # --- PPO loss -------------------------------------------------------------------------------------
     Setting("clip_param", 0.2, number(1e-6, 10.0), "PPO ε: ratio `π_θ / π_prox` clipped to `[1 − ε, 1 + ε]`"),
+    Setting(
+        "tau",
+        1.0,
+        Allowed("a number in (0, 1]", lambda v: _real(v) and 0 < v <= 1),
+        "π_prox's step: after every update `π_prox ← τ π_θ + (1 − τ) π_prox` on the weights (an EWMA policy, "
+        "Hilton et al. 2021); 1: `π_prox` = the policy at the batch's start (PPO's π_old)",
+    ),
     Setting("num_epochs", 2, integer(1, MAX_NUM_EPOCHS), "passes over each train batch", added=False),
     Setting(
         "minibatch_size",

@@ -31,3 +31,29 @@ def test_missing_sources_count_as_zero():
     del result["sample_queue"], result["learner_group"]
     m = MetricsTracker().update(result, wall_s=1.0)
     assert m.dropped_steps == 512 + 64 and m.episode_return_mean == 12.5 and math.isnan(m.entropy)
+
+
+def test_the_last_100_episodes_span_iterations_weighted_by_their_episode_counts():
+    tracker = MetricsTracker()
+    for ret, episodes in ((10.0, 60), (20.0, 30), (40.0, 30)):
+        result = _result()
+        result["env_runners"].update(episode_return_mean=ret, num_episodes=episodes)
+        m = tracker.update(result, wall_s=1.0)
+    # the newest 30 + 30 episodes whole, then 40 of the oldest iteration's 60
+    assert math.isclose(m.episode_return_mean_last_100, (40 * 10 + 30 * 20 + 30 * 40) / 100)
+    assert m.episode_return_mean == 40.0  # RLlib's figure: this iteration's episodes only
+    result = _result()
+    result["env_runners"].update(episode_return_mean=float("nan"), num_episodes=0)
+    assert tracker.update(result, wall_s=2.0).episode_return_mean_last_100 == m.episode_return_mean_last_100
+
+
+def test_recent_returns_drop_what_falls_out_of_the_window():
+    from app.metrics import RecentReturns
+
+    recent = RecentReturns(n=10)
+    assert math.isnan(recent.mean())
+    recent.add(100.0, 50)
+    recent.add(1.0, 10)  # ten newer episodes fill the window
+    assert recent.mean() == 1.0 and len(recent._iterations) == 1
+    recent.add(3.0, 0)  # a count RLlib did not report: one episode
+    assert math.isclose(recent.mean(), (9 * 1.0 + 3.0) / 10)

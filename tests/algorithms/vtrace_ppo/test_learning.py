@@ -36,9 +36,8 @@ def run(env_name: str, threshold: float, max_steps: int, overrides=None) -> tupl
     return best, steps, first
 
 
-# CartPole's mean return first reached 450 after 252k and 273k env steps in two runs of this session (one
-# at this commit, one at the previous stop's) and not within 303k in a third (the oscillation the learning
-# table shows); the budget leaves room for it.
+# Where the preset's runs first reach 450: docs/benchmarks.md#cartpole-holding-the-return; the budget
+# leaves room above the slowest of them.
 def test_cartpole_reaches_450_within_400k_steps(ray_local):
     best, steps, _ = run("CartPole-v1", 450.0, 400_000)
     assert best >= 450.0, f"best mean return {best:.1f} after {steps} steps"
