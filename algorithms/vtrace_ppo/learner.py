@@ -57,6 +57,16 @@ PG_ADVANTAGE = "vtrace_pg_advantage"
 VALUE_AT_START = "value_at_batch_start"
 
 
+def _selected(name: str, components: Any, not_components: Any) -> bool:
+    """Whether a ``get_state(components, not_components=...)`` call asks for component ``name``: every
+    component when ``components`` is None, minus ``not_components`` (each a name or a collection of names)."""
+
+    def names(c: Any) -> set[str]:
+        return {c} if isinstance(c, str) else set(c or ())
+
+    return (components is None or name in names(components)) and name not in names(not_components)
+
+
 class _Targets(NamedTuple):
     """V-trace returns and the time-major mask, step weights and values they were computed with."""
 
@@ -375,7 +385,7 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
             state = super().get_state(*args, **kwargs)
         state["kl_coeff"] = dict(self._kl_coeff)
         components = args[0] if args else kwargs.get("components")
-        if self._check_component(PROX_POLICY, components, kwargs.get("not_components")):
+        if _selected(PROX_POLICY, components, kwargs.get("not_components")):
             state[PROX_POLICY] = {mid: {k: v.cpu() for k, v in p.state_dict().items()} for mid, p in self._prox.items()}
         return state
 
