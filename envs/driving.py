@@ -31,10 +31,13 @@ Reward: ``Σ_k w_k · term_k`` over ``reward_weights``, each weighted term in ``
 ``progress`` Δx ÷ (speed limit · dt) (≈ 1 per step at the limit), ``arrival`` 1 on reaching the
 destination, ``collision`` −1 (terminal), ``road_departure`` −1 on leaving the road by more than 2 m
 (terminal: into the barrier), ``offroad`` −1 per step off the road, ``safe_distance``
-−max(0, 1 − gap ÷ d_RSS) with gap the bumper-to-bumper distance to the leader in the ego's lane (car,
-stalled car or pedestrian) and d_RSS the safe longitudinal distance of RSS (Shalev-Shwartz et al. 2017,
-Def. 1) on this road's friction (``DrivingEnv._rss_distance``), ``headway`` −max(0, 1 − h ÷ 1 s) with h
-the time headway (gap ÷ own speed, at least 1 m/s; weight 0 by default), ``speeding`` −max(0, v ÷ limit − 1),
+−max(0, 1 − gap ÷ d_RSS) with gap the bumper-to-bumper distance to the leader on the ego's line (car,
+stalled car or pedestrian within half a lane + 1 m of the ego's centre, also while changing lanes) and
+d_RSS the safe longitudinal distance of RSS (Shalev-Shwartz et al. 2017, Def. 1) on this road's friction
+(``DrivingEnv._rss_distance``), ``side_clearance`` −max(0, 1 − g ÷ 1 m) with g the side-to-side gap to
+the nearest object beside the ego (their lengths overlap along the road; weight 0 by default),
+``headway`` −max(0, 1 − h ÷ 1 s) with h the time headway (gap ÷ own speed, at least 1 m/s; weight 0 by
+default), ``speeding`` −max(0, v ÷ limit − 1),
 ``unsignalled_lane_change`` −1 per lane change without the matching signal (only with
 ``discrete_controls``), and the unstable-manoeuvre costs ``jerk`` −(ȧ ÷ 10 m/s³)²,
 ``steering_rate`` −(δ̇ ÷ 0.5 rad/s)², ``lateral_accel`` −(a_lat ÷ g)².
@@ -80,6 +83,7 @@ DEFAULT_REWARD_WEIGHTS: dict[str, float] = {
     "offroad": 2.0,
     "headway": 0.0,
     "safe_distance": 1.0,
+    "side_clearance": 0.0,
     "speeding": 2.0,  # > progress's 1.0: above the limit each m/s costs more than it earns
     "unsignalled_lane_change": 0.5,
     "jerk": 0.02,
@@ -126,6 +130,7 @@ _RANGES = {
 }
 EGO_SIZE = 9
 RSS_RESPONSE_S = 0.5  # ρ: the response time the safe_distance term allows before braking
+SIDE_CLEARANCE_M = 1.0  # the side_clearance term's free gap: passing in the next lane's centre leaves 2 m
 
 
 def _as_range(key: str, value: Any) -> tuple[float, float]:
@@ -371,10 +376,11 @@ class DrivingEnv(AbstractEnv):
             if driver is not self.vehicle and driver.position[0] < ego_x - 80.0:
                 self._spawn_driver(ego_x + 250.0, ego_x + 350.0, driver)
 
-    def _leader(self, lane: int) -> tuple[Any, float] | None:
-        """The nearest object ahead in ``lane`` (car, stalled car or pedestrian) and the bumper-to-bumper gap."""
+    def _leader(self) -> tuple[Any, float] | None:
+        """The nearest object ahead on the ego's own line (car, stalled car or pedestrian whose centre lies
+        within half a lane + 1 m of the ego's, wherever the ego is between lanes) and the bumper-to-bumper gap."""
         ego = self.vehicle
-        x, y = float(ego.position[0]), LANE_WIDTH * lane
+        x, y = float(ego.position[0]), float(ego.position[1])
         ahead = [
             o
             for o in self.road.vehicles + self.road.objects
@@ -385,16 +391,16 @@ class DrivingEnv(AbstractEnv):
         front = min(ahead, key=lambda o: o.position[0])
         return front, max(float(front.position[0]) - x - (ego.LENGTH + front.LENGTH) / 2.0, 0.0)
 
-    def _time_headway(self, lane: int) -> float:
-        """Gap to the leader in ``lane`` ÷ the ego's speed (at least 1 m/s); inf if none."""
-        leader = self._leader(lane)
+    def _time_headway(self) -> float:
+        """Gap to the leader ÷ the ego's speed (at least 1 m/s); inf if none."""
+        leader = self._leader()
         return float("inf") if leader is None else leader[1] / max(float(self.vehicle.speed), 1.0)
 
-    def _rss_distance(self, lane: int) -> tuple[float, float]:
-        """(gap, RSS safe distance) to the leader in ``lane``; (inf, 0) if none. The safe longitudinal
+    def _rss_distance(self) -> tuple[float, float]:
+        """(gap, RSS safe distance) to the leader; (inf, 0) if none. The safe longitudinal
         distance of RSS (Shalev-Shwartz et al. 2017, Def. 1), both cars braking at this road's b = μ·b_max:
         ``d = [v ρ + ½ a ρ² + (v + ρ a)² ÷ (2 b) − v_f² ÷ (2 b)]₊``, ρ = ``RSS_RESPONSE_S``, a = μ·a_max."""
-        leader = self._leader(lane)
+        leader = self._leader()
         if leader is None:
             return float("inf"), 0.0
         front, gap = leader
@@ -419,6 +425,17 @@ class DrivingEnv(AbstractEnv):
         reach = (ego.LENGTH + other.LENGTH) / 2.0 - 0.5
         return f"{kind}/{'front' if along > reach else 'rear' if along < -reach else 'side'}"
 
+    def _side_gap(self) -> float:
+        """The smallest lateral gap (m, side to side) to an object beside the ego, one whose length overlaps
+        the ego's along the road; inf if none."""
+        ego = self.vehicle
+        gaps = [
+            abs(float(o.position[1] - ego.position[1])) - (ego.WIDTH + o.WIDTH) / 2.0
+            for o in self.road.vehicles + self.road.objects
+            if o is not ego and abs(float(o.position[0] - ego.position[0])) < (ego.LENGTH + o.LENGTH) / 2.0
+        ]
+        return max(min(gaps), 0.0) if gaps else float("inf")
+
     def _off_road_by(self) -> float:
         y = self.vehicle.position[1]
         return max(self.road_edges[0] - y, y - self.road_edges[1], 0.0)
@@ -430,15 +447,16 @@ class DrivingEnv(AbstractEnv):
         self.ego_lane = lane
         unsignalled = self.cfg["discrete_controls"] and lane_change != 0 and np.sign(lane_change) != signal
         lateral = ego.speed**2 * np.tan(delta) / ego.LENGTH
-        gap, rss = self._rss_distance(lane)
+        gap, rss = self._rss_distance()
         return {
             "progress": (float(ego.position[0]) - x_before) / (self.speed_limit * dt),
             "arrival": float(float(ego.position[0]) - self.start_x >= self.cfg["destination_m"]),
             "collision": -float(ego.crashed),
             "road_departure": -float(self._off_road_by() > 2.0),
             "offroad": -float(self._off_road_by() > 0.0),
-            "headway": -max(0.0, 1.0 - self._time_headway(lane) / 1.0),
+            "headway": -max(0.0, 1.0 - self._time_headway() / 1.0),
             "safe_distance": -max(0.0, 1.0 - gap / rss) if rss > 0.0 else 0.0,
+            "side_clearance": -max(0.0, 1.0 - self._side_gap() / SIDE_CLEARANCE_M),
             "speeding": -max(0.0, ego.speed / self.speed_limit - 1.0),
             "unsignalled_lane_change": -float(unsignalled),
             "jerk": -((((accel - self.last_accel) / dt) / 10.0) ** 2),

@@ -177,8 +177,40 @@ def test_safe_distance_is_free_behind_a_leader_at_the_same_speed_beyond_the_resp
     assert need < ego.speed  # under a 1 s headway: following at the same speed is cheap
     leader = StalledVehicle(env.road, ego.position + np.array([need + 10.0, 0.0]), 0.0, ego.speed)
     env.road.objects.append(leader)
-    gap, rss = env._rss_distance(0 if ego.position[1] < 2 else 1)
+    gap, rss = env._rss_distance()
     assert rss == pytest.approx(need) and gap > rss
+
+
+def test_safe_distance_sees_the_leader_of_the_lane_the_ego_is_moving_into():
+    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, lanes_count=2, friction=1.0)
+    env.reset(seed=0)
+    ego = env.vehicle
+    ego.position = np.array([ego.position[0], 1.9])  # lane 0 (centred at y = 0) by rounding, 1.9 m towards lane 1
+    stalled = StalledVehicle(env.road, np.array([ego.position[0] + 30.0, 4.0]), 0.0, 0.0)  # lane 1's centre
+    env.road.objects.append(stalled)
+    gap, rss = env._rss_distance()
+    assert gap == pytest.approx(30.0 - ego.LENGTH) and rss > gap  # 2.1 m off the ego's line: in its path
+    ego.position = np.array([ego.position[0], -1.2])  # 5.2 m away, beyond half a lane + 1 m
+    assert env._rss_distance() == (float("inf"), 0.0)
+
+
+def test_side_clearance_costs_squeezing_past_an_object_and_nothing_for_a_pass_in_the_next_lane():
+    env = DrivingEnv(
+        traffic_density=0.0, stalled_vehicles=0, pedestrians=0, lanes_count=2, reward_weights={"side_clearance": 1.0}
+    )
+    env.reset(seed=0)
+    _, _, _, _, info = env.step(np.array([0.0, 0.0, 0.0]))
+    assert info["reward_terms"]["side_clearance"] == 0.0  # nobody beside
+    ego = env.vehicle
+    x, y = float(ego.position[0]), float(ego.position[1])
+    beside = StalledVehicle(env.road, np.array([x + 1.0, y + 4.0]), 0.0, 0.0)  # the next lane's centre
+    env.road.objects.append(beside)
+    assert env._side_gap() == pytest.approx(2.0)  # 4 m between centres, two cars 2 m wide
+    assert env._reward_terms(x, 0.0, 0.0, 0, env.dt)["side_clearance"] == 0.0
+    beside.position = np.array([x - 2.0, y + 2.6])  # 0.6 m side to side
+    assert env._reward_terms(x, 0.0, 0.0, 0, env.dt)["side_clearance"] == pytest.approx(-(1.0 - 0.6 / 1.0))
+    beside.position = np.array([x + 6.0, y + 2.6])  # ahead of the ego's nose: not beside
+    assert env._side_gap() == float("inf")
 
 
 def test_stalled_vehicles_start_beyond_the_braking_distance():
