@@ -127,6 +127,7 @@ def _add_experiment_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--set",
         nargs="*",
+        action="extend",
         default=[],
         metavar="KEY=VALUE",
         help="overrides: training settings (lr=1e-4), env.KEY, model.KEY, env_runners.KEY, learners.KEY",
@@ -235,7 +236,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=HELD_OUT_SEED,
         help=f"seed of the first episode, then +1 per episode (default {HELD_OUT_SEED:,}: not a training seed)",
     )
-    e.add_argument("--set", nargs="+", default=[], metavar="env.KEY=VALUE", help="env settings for the evaluation")
+    e.add_argument(
+        "--set", nargs="+", action="extend", default=[], metavar="env.KEY=VALUE", help="env settings for the evaluation"
+    )
     e.add_argument("--output", type=Path, help="JSON report (default: CHECKPOINT/../evaluation.json)")
 
     x = sub.add_parser(

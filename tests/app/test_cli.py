@@ -243,10 +243,11 @@ def test_settings_resolve_in_layers_and_print(tmp_path, capsys, monkeypatch):
     layer = tmp_path / "hopper.yaml"
     layer.write_text("training:\n  lr: 0.0001\n  gamma: 0.98\nenv_runners:\n  num_envs_per_env_runner: 4\n")
     argv = ["train", "--env", "Hopper-v5", "--config", str(layer), "--set", "gamma=0.97", "--print-config"]
-    assert main(argv) == 0
+    assert main([*argv, "--set", "lambda_=0.9"]) == 0  # a repeated --set adds to the first
     config = json.loads(capsys.readouterr().out)
     assert config["training"]["lr"] == 0.0001  # the file over the default (3e-4)
     assert config["training"]["gamma"] == 0.97  # --set over the file
+    assert config["training"]["lambda_"] == 0.9
     assert config["env_runners"]["num_envs_per_env_runner"] == 4
     assert config["training"]["normalize_observations"] is True  # the continuous-control default
     layer.write_text("trainin:\n  lr: 1\n")
