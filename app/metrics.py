@@ -42,6 +42,11 @@ def _get(result: dict[str, Any], *path: str, default: float = math.nan) -> float
         return default
 
 
+def dropped_steps(result: dict[str, Any]) -> float:
+    """Env steps sampled since the start that no learner trained on (``DROPPED_STEPS``' sum)."""
+    return sum(_get(result, *path, default=0.0) for path in DROPPED_STEPS)
+
+
 @dataclass
 class IterationMetrics:
     """One row of ``progress.csv``."""
@@ -140,7 +145,7 @@ class MetricsTracker:
             policy_lag_mean=_get(result, *learner, "policy_lag_mean"),
             policy_lag_max=_get(result, *learner, "policy_lag_max"),
             learner_queue_depth=_get(result, "learners", "__all_modules__", "learner_queue_depth"),
-            dropped_steps=sum(_get(result, *path, default=0.0) for path in DROPPED_STEPS),
+            dropped_steps=dropped_steps(result),
             rho_clip_fraction=_get(result, *learner, "rho_clip_fraction"),
             ppo_clip_fraction=_get(result, *learner, "ppo_clip_fraction"),
             entropy=_get(result, *learner, "entropy"),

@@ -35,7 +35,7 @@ import ray  # noqa: E402
 import envs  # noqa: E402,F401  (registers the envs)
 from app.evaluate import evaluate  # noqa: E402
 from app.experiment import Experiment  # noqa: E402
-from app.metrics import RecentReturns  # noqa: E402
+from app.metrics import RecentReturns, dropped_steps  # noqa: E402
 from app.train import save_checkpoint  # noqa: E402
 
 DEFAULT_ENVS = ("CartPole-v1", "Pendulum-v1", "Spider-v0")
@@ -104,7 +104,7 @@ def run(system: str, env: str, seed: int, max_steps: int, eval_episodes: int) ->
                     flush=True,
                 )
         wall_s = round(time.perf_counter() - start, 1)
-        trained = result.get("learners", {}).get("__all_modules__", {}).get("num_env_steps_trained_lifetime")
+        dropped = dropped_steps(result)
         if system == "VTracePPO" and eval_episodes:
             with tempfile.TemporaryDirectory() as tmp:
                 final = Path(save_checkpoint(algo, experiment, Path(tmp) / "final"))
@@ -127,9 +127,9 @@ def run(system: str, env: str, seed: int, max_steps: int, eval_episodes: int) ->
         "steps_to_threshold": hit[0] if hit else None,
         "wall_s_to_threshold": hit[1] if hit else None,
         "wall_s": wall_s,
-        # Sampled env steps the learner trained on: below 1 where an asynchronous learner fell behind
-        # and its queue dropped batches (a slower learner on a busier machine learns from fewer).
-        "trained_fraction": round(float(trained) / steps, 3) if trained and steps else None,
+        # Sampled env steps the learner never trained on (its drop-oldest queue, steps past
+        # max_policy_lag): a slower learner on a busier machine learns from fewer of them.
+        "dropped_fraction": round(dropped / steps, 3) if steps else None,
     }
 
 
