@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import math
 
-from app.metrics import MODULE, MetricsTracker
+from app.metrics import MODULE, MetricsTracker, dropped_steps
 
 
 def _result(**learner_group) -> dict:
@@ -22,7 +22,7 @@ def _result(**learner_group) -> dict:
 
 def test_dropped_steps_count_every_place_that_drops():
     m = MetricsTracker().update(_result(num_env_steps_dropped=1024.0), wall_s=2.0)
-    assert m.dropped_steps == 512 + 64 + 1024 + 32
+    assert m.dropped_steps == dropped_steps(_result(num_env_steps_dropped=1024.0)) == 512 + 64 + 1024 + 32
     assert (m.env_steps, m.env_steps_per_s, m.policy_lag_mean) == (4096, 2048.0, 1.5)
 
 
