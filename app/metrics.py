@@ -70,6 +70,8 @@ class IterationMetrics:
     entropy: float
     vf_loss: float
     policy_loss: float
+    mean_kl: float  # KL(μ ‖ π_θ) from the behaviour policy, the last minibatch of the update
+    explained_variance: float  # 1 − Var(v_s − V) / Var(v_s) of the critic on its targets
     skipped_updates: int = 0  # non-finite loss or gradient: the optimizer step was skipped
     non_finite_env_steps: int = 0  # NaN/inf observations or rewards repaired by the runners
     env_runner_restarts: int = 0  # remote env runners restarted after a failure (lifetime)
@@ -151,6 +153,8 @@ class MetricsTracker:
             entropy=_get(result, *learner, "entropy"),
             vf_loss=_get(result, *learner, "vf_loss"),
             policy_loss=_get(result, *learner, "policy_loss"),
+            mean_kl=_get(result, *learner, "mean_kl"),
+            explained_variance=_get(result, *learner, "explained_variance"),
             skipped_updates=int(
                 _get(result, "learners", "__all_modules__", "num_updates_skipped_non_finite", default=0)
             ),

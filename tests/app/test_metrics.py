@@ -13,7 +13,12 @@ def _result(**learner_group) -> dict:
         "env_runners": {"num_env_steps_sampled_lifetime": 4096, "episode_return_mean": 12.5},
         "learners": {
             "__all_modules__": {"num_learner_updates": 4, "num_env_steps_dropped_queue": 512.0},
-            MODULE: {"num_env_steps_dropped_stale": 64.0, "policy_lag_mean": 1.5},
+            MODULE: {
+                "num_env_steps_dropped_stale": 64.0,
+                "policy_lag_mean": 1.5,
+                "mean_kl": 0.02,
+                "explained_variance": 0.75,
+            },
         },
         "learner_group": learner_group,
         "sample_queue": {"num_env_steps_dropped": 32.0},
@@ -24,6 +29,7 @@ def test_dropped_steps_count_every_place_that_drops():
     m = MetricsTracker().update(_result(num_env_steps_dropped=1024.0), wall_s=2.0)
     assert m.dropped_steps == dropped_steps(_result(num_env_steps_dropped=1024.0)) == 512 + 64 + 1024 + 32
     assert (m.env_steps, m.env_steps_per_s, m.policy_lag_mean) == (4096, 2048.0, 1.5)
+    assert (m.mean_kl, m.explained_variance) == (0.02, 0.75)
 
 
 def test_missing_sources_count_as_zero():
