@@ -6,6 +6,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+import threading
 from pathlib import Path
 
 import pytest
@@ -18,41 +19,49 @@ ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.slow
 
 
-def _start_actor(url: str, *extra: str) -> subprocess.Popen:
-    """``python -m app.external_actor`` with two envs, pushing to ``url`` (output: stdout, text)."""
-    return subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "app.external_actor",
-            "--sample-queue",
-            url,
-            "--num-envs",
-            "2",
-            "--wait-s",
-            "60",
-            *extra,
-        ],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        start_new_session=True,
-    )
+class _Actor:
+    """``python -m app.external_actor`` with two envs, pushing to ``url``; a thread collects its output."""
+
+    def __init__(self, url: str, *extra: str) -> None:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "app.external_actor", "--sample-queue", url, "--num-envs", "2", "--wait-s", "60"]
+            + list(extra),
+            cwd=ROOT,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
+        )
+        self.lines: list[str] = []
+        self._reader = threading.Thread(target=lambda: self.lines.extend(self.proc.stdout or ()), daemon=True)
+        self._reader.start()
+
+    def has_pushed(self) -> bool:
+        """Whether a progress line (``external actor: N steps | ...``) has come: it has pushed samples."""
+        return any(" steps | " in line for line in list(self.lines))
+
+    def stop(self) -> str:
+        """SIGTERM (the actor stops after its current sample), then its output."""
+        self.proc.terminate()
+        self.proc.wait(timeout=60)
+        self._reader.join(timeout=10)
+        return "".join(self.lines)
 
 
-def _train_until_external_steps(algo, iterations: int) -> list[dict]:
-    """``iterations`` training iterations, 40 more if no external step has arrived by then."""
-    results = [algo.train() for _ in range(iterations)]
-    if results[-1]["sample_queue"]["num_env_steps_received_external"] == 0:
-        results += [algo.train() for _ in range(40)]
+def _train_until(algo, actors: list[_Actor], env_steps: int, max_iterations: int = 300) -> list[dict]:
+    """Iterations until the run's own runners have sampled ``env_steps`` and every actor has pushed (or
+    one has exited: the caller's assertions show its output).
+
+    A budget in env steps, not iterations: an iteration holds fewer steps on a loaded machine, and the
+    actors' first samples come after their start-up (seconds of imports), not after N iterations."""
+    results: list[dict] = []
+    while len(results) < max_iterations:
+        results.append(algo.train())
+        if any(a.proc.poll() is not None for a in actors):
+            break
+        if results[-1].get("num_env_steps_sampled_lifetime", 0) >= env_steps and all(a.has_pushed() for a in actors):
+            break
     return results
-
-
-def _stop_actor(actor: subprocess.Popen) -> str:
-    """SIGTERM (the actor stops after its current sample), then its output."""
-    actor.terminate()
-    return actor.communicate(timeout=60)[0]
 
 
 def _pushed(out: str) -> int:
@@ -84,7 +93,7 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local, tmp_
         # Ray is already up (ray_local): its workers cannot get $REDIS_PASSWORD any more, so the config
         # keeps the URL's password here (drover train moves it into the workers' environment instead).
         algo = experiment.build_config().training(sample_queue=server.url).build_algo()
-        actors: list[subprocess.Popen] = []
+        actors: list[_Actor] = []
         outs: list[str] = []
         try:
             first = algo.train()  # publishes the first weights
@@ -92,18 +101,18 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local, tmp_
             policy = tmp_path / "policy.onnx"
             spec = export_policy(checkpoint, "onnx", policy, deterministic=False)
             assert not spec["deterministic"] and spec["env"] == "CartPole-v1"
-            actors = [_start_actor(server.url), _start_actor(server.url, "--policy", str(policy))]
+            actors = [_Actor(server.url), _Actor(server.url, "--policy", str(policy))]
             raw = redis.Redis.from_url(server.url)
             raw.rpush("drover:trajectories", b"\x93garbage")  # a malformed message arrives too
             raw.rpush("drover:trajectory_steps", 1)
-            results = _train_until_external_steps(algo, 40)
+            results = _train_until(algo, actors, env_steps=40_000)
             queue = results[-1]["sample_queue"]
             published = int(raw.hget("drover:weights", "version"))
         finally:
-            outs = [_stop_actor(actor) for actor in actors]
+            outs = [actor.stop() for actor in actors]
             algo.stop()
     for actor, out in zip(actors, outs, strict=True):
-        assert actor.returncode == 0 and "external actor: done" in out, out[-3000:]
+        assert actor.proc.returncode == 0 and "external actor: done" in out, out[-3000:]
         assert _pushed(out) > 0, out[-2000:]  # each actor's trajectories went in
     assert queue["num_env_steps_received_external"] > 0
     assert queue["num_messages_rejected"] == 1
@@ -113,8 +122,10 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local, tmp_
         "num_learner_updates", 0
     )
     assert published >= 5  # the weights the external actor pulls keep moving
-    returns = [r["env_runners"].get("episode_return_mean", 0) for r in results]
-    assert max(returns) > 40, returns  # training on what came through Redis improves the policy (random ≈ 22)
+    # An iteration in which no episode ended reports NaN (RLlib's empty window).
+    returns = [r["env_runners"].get("episode_return_mean", math.nan) for r in results]
+    # Training on what came through Redis improves the policy (random ≈ 22).
+    assert max(x for x in returns if math.isfinite(x)) > 40, returns
 
     # An iteration whose learner reported nothing (IMPALA collects the learner thread's metrics every
     # BATCHES_PER_AGGREGATION updates) keeps the keys with NaN (RLlib's empty window): only iterations
