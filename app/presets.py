@@ -110,9 +110,14 @@ KIND_DEFAULTS: dict[str, Preset] = {
     "discrete": {**copy.deepcopy(PRESETS["CartPole-v1"]["default"]), "stop_timesteps": 1_000_000},
     "continuous": _control_preset({}, lr=3e-4, gamma=0.99, stop_timesteps=1_000_000, num_envs=8),
 }
-# More gradient steps per batch than the Spider/Driving presets' 4 × 4: 8 passes over 8 minibatches of 256
-# steps (docs/benchmarks.md#learning has what each was worth on Hopper and Ant).
-KIND_DEFAULTS["continuous"]["training"].update({"num_epochs": 8, "minibatch_size": 256})
+# On top of the Spider/Driving presets' shape: PPO's minibatches (V-trace targets once per batch, then 8
+# passes over 8 minibatches of 256 single steps shuffled across the batch) and the adaptive KL penalty
+# β KL(μ ‖ π_θ), β ×1.5 above 2 × kl_target and ÷1.5 below half of it. The penalty bounds the update in
+# KL terms: with no entropy bonus σ shrinks, and a fixed learning rate's step in the action means moves
+# π_θ / π_prox as δ / σ. docs/benchmarks.md#learning has what each setting was worth on Hopper and Ant.
+KIND_DEFAULTS["continuous"]["training"].update(
+    {"num_epochs": 8, "minibatch_size": 256, "shuffle_batch_per_epoch": True, "use_kl_loss": True, "kl_target": 0.05}
+)
 
 # On top of the kind's defaults when the observation holds images: pixels enter the CNN scaled to [0, 1]
 # (uint8 ÷ 255) rather than standardised per pixel by the observation filter, and the MLP after the

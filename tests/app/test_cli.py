@@ -249,7 +249,8 @@ def test_settings_resolve_in_layers_and_print(tmp_path, capsys, monkeypatch):
     assert config["training"]["gamma"] == 0.97  # --set over the file
     assert config["training"]["lambda_"] == 0.9
     assert config["env_runners"]["num_envs_per_env_runner"] == 4
-    assert config["training"]["normalize_observations"] is True  # the continuous-control default
+    assert config["training"]["normalize_observations"] is True  # the continuous-control defaults
+    assert config["training"]["shuffle_batch_per_epoch"] is True and config["training"]["kl_target"] == 0.05
     layer.write_text("trainin:\n  lr: 1\n")
     assert main(["train", "--env", "Hopper-v5", "--config", str(layer), "--print-config"]) == 2
     assert "unknown key 'trainin'" in capsys.readouterr().err
