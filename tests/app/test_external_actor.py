@@ -4,6 +4,7 @@ trains with the Redis sample queue."""
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
 import threading
@@ -41,9 +42,14 @@ class _Actor:
         return any(" steps | " in line for line in list(self.lines))
 
     def stop(self) -> str:
-        """SIGTERM (the actor stops after its current sample), then its output."""
+        """SIGTERM (the actor stops after its current sample), then its output; SIGKILL to its process
+        group if it has not stopped within a minute."""
         self.proc.terminate()
-        self.proc.wait(timeout=60)
+        try:
+            self.proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(self.proc.pid, signal.SIGKILL)
+            raise
         self._reader.join(timeout=10)
         return "".join(self.lines)
 
