@@ -55,8 +55,9 @@ class _Actor:
 
 
 def _train_until(algo, actors: list[_Actor], env_steps: int, max_iterations: int = 300) -> list[dict]:
-    """Iterations until the run's own runners have sampled ``env_steps`` and every actor has pushed (or
-    one has exited: the caller's assertions show its output).
+    """Iterations until the run's own runners have sampled ``env_steps``, every actor has pushed and the
+    learner has taken external steps in (or until an actor has exited: the caller's assertions show its
+    output).
 
     A budget in env steps, not iterations: an iteration holds fewer steps on a loaded machine, and the
     actors' first samples come after their start-up (seconds of imports), not after N iterations."""
@@ -65,7 +66,9 @@ def _train_until(algo, actors: list[_Actor], env_steps: int, max_iterations: int
         results.append(algo.train())
         if any(a.proc.poll() is not None for a in actors):
             break
-        if results[-1].get("num_env_steps_sampled_lifetime", 0) >= env_steps and all(a.has_pushed() for a in actors):
+        sampled = results[-1].get("num_env_steps_sampled_lifetime", 0)
+        external = results[-1]["sample_queue"]["num_env_steps_received_external"]
+        if sampled >= env_steps and external > 0 and all(a.has_pushed() for a in actors):
             break
     return results
 
