@@ -71,6 +71,8 @@ class IterationMetrics:
     vf_loss: float
     policy_loss: float
     mean_kl: float  # KL(μ ‖ π_θ) from the behaviour policy, the last minibatch of the update
+    kl_coeff: float  # the adaptive KL penalty's β (0 without use_kl_loss)
+    grad_global_norm: float  # the gradient's global norm before clipping, the last minibatch of the update
     explained_variance: float  # 1 − Var(v_s − V) / Var(v_s) of the critic on its targets
     skipped_updates: int = 0  # non-finite loss or gradient: the optimizer step was skipped
     non_finite_env_steps: int = 0  # NaN/inf observations or rewards repaired by the runners
@@ -154,6 +156,8 @@ class MetricsTracker:
             vf_loss=_get(result, *learner, "vf_loss"),
             policy_loss=_get(result, *learner, "policy_loss"),
             mean_kl=_get(result, *learner, "mean_kl"),
+            kl_coeff=_get(result, *learner, "kl_coeff"),
+            grad_global_norm=_get(result, *learner, "gradients_default_optimizer_global_norm"),
             explained_variance=_get(result, *learner, "explained_variance"),
             skipped_updates=int(
                 _get(result, "learners", "__all_modules__", "num_updates_skipped_non_finite", default=0)

@@ -17,6 +17,8 @@ def _result(**learner_group) -> dict:
                 "num_env_steps_dropped_stale": 64.0,
                 "policy_lag_mean": 1.5,
                 "mean_kl": 0.02,
+                "kl_coeff": 0.3,
+                "gradients_default_optimizer_global_norm": 7.5,
                 "explained_variance": 0.75,
             },
         },
@@ -29,7 +31,7 @@ def test_dropped_steps_count_every_place_that_drops():
     m = MetricsTracker().update(_result(num_env_steps_dropped=1024.0), wall_s=2.0)
     assert m.dropped_steps == dropped_steps(_result(num_env_steps_dropped=1024.0)) == 512 + 64 + 1024 + 32
     assert (m.env_steps, m.env_steps_per_s, m.policy_lag_mean) == (4096, 2048.0, 1.5)
-    assert (m.mean_kl, m.explained_variance) == (0.02, 0.75)
+    assert (m.mean_kl, m.explained_variance, m.kl_coeff, m.grad_global_norm) == (0.02, 0.75, 0.3, 7.5)
 
 
 def test_missing_sources_count_as_zero():
