@@ -49,6 +49,33 @@ def progress_line(m: IterationMetrics, eta_s: float) -> str:
     )
 
 
+def _header(path: Path) -> list[str]:
+    """The header of the CSV file at ``path``; [] when it is missing or empty."""
+    if not path.exists():
+        return []
+    with open(path, newline="") as f:
+        return next(csv.reader(f), [])
+
+
+def _align_csv(path: Path, fields: list[str]) -> list[str]:
+    """The columns to append rows under at ``path``. A run resumed into an output written by an older
+    version has another header: its rows are rewritten under this version's columns (then the old-only
+    ones, their new cells blank), so no row lands under the wrong column."""
+    old = _header(path)
+    if not old or old == fields:
+        return fields
+    merged = fields + [c for c in old if c not in fields]
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    tmp = path.with_suffix(".csv.tmp")
+    with open(tmp, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=merged, restval="")
+        writer.writeheader()
+        writer.writerows(rows)
+    tmp.replace(path)
+    return merged
+
+
 class ProgressWriter:
     """Writes each iteration to the terminal, ``progress.csv`` and TensorBoard."""
 
@@ -76,9 +103,11 @@ class ProgressWriter:
     def write(self, m: IterationMetrics, eta_s: float, completed: float | None = None) -> None:
         row = m.row()
         if self._csv is None:
-            new = not (self.output / "progress.csv").exists()
-            self._csv_file = open(self.output / "progress.csv", "a", newline="")  # noqa: SIM115
-            self._csv = csv.DictWriter(self._csv_file, fieldnames=list(row))
+            path = self.output / "progress.csv"
+            fields = _align_csv(path, list(row))
+            new = not _header(path)
+            self._csv_file = open(path, "a", newline="")  # noqa: SIM115
+            self._csv = csv.DictWriter(self._csv_file, fieldnames=fields, restval="")
             if new:
                 self._csv.writeheader()
         self._csv.writerow(row)
