@@ -55,7 +55,7 @@ class IterationMetrics:
     wall_s: float
     env_steps: int
     env_steps_per_s: float
-    trained_steps: int
+    trained_steps: int  # sampled env steps the learners trained on, each counted once
     learner_updates: int
     learner_updates_per_s: float
     episode_return_mean: float
@@ -140,7 +140,7 @@ class MetricsTracker:
             wall_s=round(wall_s, 3),
             env_steps=steps,
             env_steps_per_s=round((steps - last_steps) / elapsed, 1),
-            trained_steps=int(_get(result, "learners", "__all_modules__", "num_env_steps_trained_lifetime", default=0)),
+            trained_steps=int(_get(result, "learners", "__all_modules__", "num_env_steps_trained_distinct", default=0)),
             learner_updates=updates,
             learner_updates_per_s=round((updates - last_updates) / elapsed, 2),
             episode_return_mean=self.last_return,

@@ -219,10 +219,14 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
             b[VALUE_AT_START], b[FRESH] = flat(targets.values), flat(targets.weights)
             b.shuffle()
         real = lag[mask]
-        stale_steps = int(mask.sum() - fresh.sum())
+        trained_steps = int(fresh.sum())
+        stale_steps = int(mask.sum()) - trained_steps
         self.metrics.log_value((mid, "policy_lag_mean"), real.mean() if real.numel() else 0.0, window=1)
         self.metrics.log_value((mid, "policy_lag_max"), real.max() if real.numel() else 0.0, window=1)
         self.metrics.log_value((mid, "num_env_steps_dropped_stale"), stale_steps, reduce="lifetime_sum")
+        # each sampled step once, however many passes and minibatches train on it (RLlib's own
+        # num_env_steps_trained counts the whole batch again at every minibatch update)
+        self.metrics.log_value((ALL_MODULES, "num_env_steps_trained_distinct"), trained_steps, reduce="lifetime_sum")
         q = self.learner_thread_in_queue
         self.metrics.log_value((ALL_MODULES, "learner_queue_depth"), q.qsize(), window=1)
         dropped = q.dropped_steps - self._queue_dropped_logged

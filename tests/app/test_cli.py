@@ -187,6 +187,8 @@ def test_short_training_run_writes_results(tmp_path):
     assert Path(result["best_checkpoint"]).is_dir() and (out / "checkpoints" / "final").is_dir()
     rows = list(csv.DictReader(open(out / "progress.csv")))
     assert len(rows) == result["iterations"] and int(rows[-1]["env_steps"]) == result["env_steps"]
+    # every sampled step trained on at most once in the count, whatever the passes and minibatches
+    assert 0 < int(rows[-1]["trained_steps"]) <= result["env_steps"], rows[-1]["trained_steps"]
     assert (out / "learning_curve.png").stat().st_size > 1000
     assert any((out / "tensorboard").iterdir())
 

@@ -12,7 +12,12 @@ def _result(**learner_group) -> dict:
         "training_iteration": 3,
         "env_runners": {"num_env_steps_sampled_lifetime": 4096, "episode_return_mean": 12.5},
         "learners": {
-            "__all_modules__": {"num_learner_updates": 4, "num_env_steps_dropped_queue": 512.0},
+            "__all_modules__": {
+                "num_learner_updates": 4,
+                "num_env_steps_dropped_queue": 512.0,
+                "num_env_steps_trained_distinct": 3000.0,
+                "num_env_steps_trained_lifetime": 96_000.0,  # RLlib's: the batch again at every minibatch
+            },
             MODULE: {
                 "num_env_steps_dropped_stale": 64.0,
                 "policy_lag_mean": 1.5,
@@ -30,7 +35,7 @@ def _result(**learner_group) -> dict:
 def test_dropped_steps_count_every_place_that_drops():
     m = MetricsTracker().update(_result(num_env_steps_dropped=1024.0), wall_s=2.0)
     assert m.dropped_steps == dropped_steps(_result(num_env_steps_dropped=1024.0)) == 512 + 64 + 1024 + 32
-    assert (m.env_steps, m.env_steps_per_s, m.policy_lag_mean) == (4096, 2048.0, 1.5)
+    assert (m.env_steps, m.env_steps_per_s, m.policy_lag_mean, m.trained_steps) == (4096, 2048.0, 1.5, 3000)
     assert (m.mean_kl, m.explained_variance, m.kl_coeff, m.grad_global_norm) == (0.02, 0.75, 0.3, 7.5)
 
 
