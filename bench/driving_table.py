@@ -10,7 +10,8 @@ same initial scenarios. A DIR is a checkpoint written by ``drover train`` or a m
 keeps its own sensor and action settings (:data:`SENSOR_KEYS`: policies trained on different sensors can
 share the table). Writes
 ``bench/results/driving_table.json`` (the reports, per-episode figures left out) and prints the markdown
-table that ``bench/report.py`` puts in ``docs/benchmarks.md``.
+table that ``bench/report.py`` puts in ``docs/benchmarks.md``. ``--update`` re-runs only the drivers named
+(and IDM/MOBIL) and keeps the others' rows from ``--out``.
 """
 
 from __future__ import annotations
@@ -60,12 +61,30 @@ def _experiment(directory: Path) -> dict:
     return {"env_config": experiment["env_config"], "training": result}
 
 
+def _kept(path: Path, episodes: int, seed: int, env_config: dict, rerun: set[str]) -> dict:
+    """The reports, wall times and training figures in ``path`` of the drivers not in ``rerun``; SystemExit
+    (one line) when ``path`` was made with other episodes, seeds or env settings."""
+    old = json.loads(path.read_text())
+    for key, value in (("episodes", episodes), ("first_seed", seed), ("env_config", env_config)):
+        if old[key] != value:
+            raise SystemExit(f"--update: {path} has {key} = {old[key]!r}, this run {value!r}")
+    return {
+        part: {name: v for name, v in old.get(part, {}).items() if name not in rerun}
+        for part in ("reports", "wall_s", "training")
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--episodes", type=int, default=200)
     parser.add_argument("--seed", type=int, default=HELD_OUT_SEED)
     parser.add_argument("--checkpoint", type=_named, action="append", default=[], metavar="NAME=DIR")
     parser.add_argument("--out", type=Path, default=RESULTS)
+    parser.add_argument(
+        "--update",
+        action="store_true",
+        help="keep --out's rows of the drivers not named here (same episodes, seeds and env settings)",
+    )
     args = parser.parse_args(argv)
 
     env_config = {}
@@ -74,6 +93,9 @@ def main(argv: list[str] | None = None) -> int:
         env_config = {k: v for k, v in first.items() if k not in SENSOR_KEYS}
     drivers: list[tuple[str, Path | None]] = [("IDM/MOBIL", None), *args.checkpoint]
     reports, seconds, training = {}, {}, {}
+    if args.update:
+        kept = _kept(args.out, args.episodes, args.seed, env_config, {name for name, _ in drivers})
+        reports, seconds, training = kept["reports"], kept["wall_s"], kept["training"]
     for name, checkpoint in drivers:
         start = time.perf_counter()
         if checkpoint is None:
@@ -89,6 +111,8 @@ def main(argv: list[str] | None = None) -> int:
         if checkpoint is not None and (result := _experiment(checkpoint)["training"]):
             training[name] = {k: result.get(k) for k in ("env_steps", "wall_s", "episode_return_mean")}
         print(f"{name}: {args.episodes} episodes in {seconds[name]:.0f} s", flush=True)
+    order = [name for name, _ in drivers] + [name for name in reports if name not in dict(drivers)]
+    reports = {name: reports[name] for name in sorted(reports, key=order.index)}
     table = driving_figures.markdown_table(reports)
     print(table)
     args.out.parent.mkdir(parents=True, exist_ok=True)
