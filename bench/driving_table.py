@@ -111,8 +111,7 @@ def main(argv: list[str] | None = None) -> int:
         if checkpoint is not None and (result := _experiment(checkpoint)["training"]):
             training[name] = {k: result.get(k) for k in ("env_steps", "wall_s", "episode_return_mean")}
         print(f"{name}: {args.episodes} episodes in {seconds[name]:.0f} s", flush=True)
-    order = [name for name, _ in drivers] + [name for name in reports if name not in dict(drivers)]
-    reports = {name: reports[name] for name in sorted(reports, key=order.index)}
+    reports = {**{name: reports[name] for name, _ in drivers}, **reports}  # the named first, then the kept
     table = driving_figures.markdown_table(reports)
     print(table)
     args.out.parent.mkdir(parents=True, exist_ok=True)
