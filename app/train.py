@@ -46,11 +46,12 @@ class StopConditions:
             return "stop-time-s"
         return None
 
-    def eta_s(self, m: IterationMetrics) -> float:
-        """Seconds to the nearest of the step and time budgets at the current rate."""
+    def eta_s(self, m: IterationMetrics, start_steps: int = 0) -> float:
+        """Seconds to the nearest of the step and time budgets at this run's rate: ``m.wall_s`` counts from
+        this run's start, and a resumed run began at ``start_steps`` (the checkpoint's env steps)."""
         etas = []
-        if self.timesteps is not None and m.env_steps > 0:
-            etas.append((self.timesteps - m.env_steps) * m.wall_s / m.env_steps)
+        if self.timesteps is not None and m.env_steps > start_steps:
+            etas.append((self.timesteps - m.env_steps) * m.wall_s / (m.env_steps - start_steps))
         if self.time_s is not None:
             etas.append(self.time_s - m.wall_s)
         return min(etas) if etas else math.nan
@@ -140,7 +141,8 @@ def train(
     if resume is not None:
         algo.restore_from_path(str(resume.resolve()))
 
-    tracker = MetricsTracker(start_steps=restored_env_steps(algo) if resume is not None else 0)
+    start_steps = restored_env_steps(algo) if resume is not None else 0
+    tracker = MetricsTracker(start_steps=start_steps)
     dashboard = DashboardMetrics(name or output.resolve().name, experiment.env)
     writer = ProgressWriter(output, total=1.0)
     ckpt_dir = output / "checkpoints"
@@ -155,7 +157,7 @@ def train(
                 while reason is None:
                     result = algo.train()
                     last = tracker.update(result, time.perf_counter() - start)
-                    writer.write(last, stop.eta_s(last), completed=stop.fraction(last))
+                    writer.write(last, stop.eta_s(last, start_steps), completed=stop.fraction(last))
                     dashboard.record(last)
                     reason = stop.reached(last) or stop_signal.received
                     if checkpoint_every and last.iteration % checkpoint_every == 0 and reason is None:

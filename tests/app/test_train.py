@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import signal
 import sys
@@ -193,3 +194,18 @@ def test_the_redis_password_is_written_nowhere(tmp_path, monkeypatch):
     assert [str(p) for p in files if secret in p.read_bytes()] == []
     assert server.password not in stdout and server.password not in repr(space)
     assert json.loads((out / "result.json").read_text())["config"]["sample_queue"].startswith("redis://127.0.0.1:")
+
+
+def test_the_eta_of_a_resumed_run_counts_only_the_steps_it_has_run():
+    from dataclasses import fields
+
+    from app.metrics import IterationMetrics
+    from app.train import StopConditions
+
+    values = {f.name: 0.0 for f in fields(IterationMetrics)}
+    values.update(iteration=1100, env_steps=1_100_000, wall_s=100.0)  # resumed at 1M: 100k steps in 100 s
+    m = IterationMetrics(**values)
+    stop = StopConditions(timesteps=2_000_000)
+    assert stop.eta_s(m, start_steps=1_000_000) == pytest.approx(900.0)
+    assert stop.eta_s(m) == pytest.approx(900_000 * 100 / 1_100_000)  # a fresh run's own rate
+    assert math.isnan(stop.eta_s(m, start_steps=1_100_000))  # no step run yet
