@@ -71,6 +71,7 @@ from highway_env.vehicle.kinematics import Vehicle
 from envs.config import check_choice, check_range, resolve_config
 from envs.driving_road import LANE_WIDTH, Pedestrian, StalledVehicle, StraightNetwork, StraightRoad
 from envs.driving_sensors import camera, lidar
+from envs.driving_traffic import TrafficVehicle
 
 ENV_NAME = "Driving-v0"
 GRAVITY = 9.81
@@ -265,7 +266,8 @@ class DrivingEnv(AbstractEnv):
         speed = self.speed_limit * float(self.np_random.uniform(0.6, 0.95))
         position = np.array([x, LANE_WIDTH * lane])
         if driver is None:
-            driver = IDMVehicle(self.road, position, 0.0, speed, target_speed=self.speed_limit * (0.8 + 0.2 * alpha))
+            target_speed = self.speed_limit * (0.8 + 0.2 * alpha)
+            driver = TrafficVehicle(self.road, position, 0.0, speed, target_speed=target_speed)
             driver.check_collisions = False
             self.road.vehicles.append(driver)
         else:
