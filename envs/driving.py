@@ -13,6 +13,8 @@ Observation (``gymnasium.spaces.Dict``; all float32):
 - ``lidar`` ``[beams, 2]`` (unless ``lidar=False``): per beam (beam 0 straight ahead, counter-clockwise)
   the distance to the first object or road edge ÷ ``lidar_range`` ∈ [0, 1], and the closing speed of the
   object hit ÷ 50 m/s ∈ [−1, 1] (> 0: approaching). Distances carry Gaussian noise of std ``sensor_noise`` (relative).
+  With ``lidar_crossing_speed=True`` a third entry per beam (``[beams, 3]``): the object's speed across
+  the beam ÷ 50 m/s ∈ [−1, 1] (> 0: toward the next beam, counter-clockwise).
 - ``ego`` ``[9]`` (``[10]`` with ``discrete_controls``): speed ÷ 40, speed limit ÷ 40, sin and cos of
   the heading relative to the road, lateral offset from the lane centre ÷ 2 m, the road friction μ (a
   traction-control estimate: braking distance scales with 1/μ, so a policy blind to it cannot know how far
@@ -107,6 +109,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "lidar": True,
     "lidar_beams": 128,  # 2.8° per beam and sector (envs.driving_sensors)
     "lidar_range": 200.0,
+    "lidar_crossing_speed": False,
     "camera": False,
     "camera_size": 64,
     "camera_stack": 4,
@@ -157,6 +160,7 @@ class DrivingEnv(AbstractEnv):
         self._ranges = {key: _as_range(key, cfg[key]) for key in _RANGES}
         check_choice(ENV_NAME, "camera", cfg["camera"], (True, False))
         check_choice(ENV_NAME, "lidar", cfg["lidar"], (True, False))
+        check_choice(ENV_NAME, "lidar_crossing_speed", cfg["lidar_crossing_speed"], (True, False))
         check_choice(ENV_NAME, "discrete_controls", cfg["discrete_controls"], (True, False))
         check_range(ENV_NAME, "policy_frequency", cfg["policy_frequency"], 1, 100)
         check_range(ENV_NAME, "lidar_beams", cfg["lidar_beams"], 4, 1024)
@@ -179,9 +183,10 @@ class DrivingEnv(AbstractEnv):
         ego_size = EGO_SIZE + int(cfg["discrete_controls"])
         obs = {"ego": gym.spaces.Box(-5.0, 5.0, (ego_size,), np.float32)}
         if cfg["lidar"]:
+            low = [0.0, -1.0, -1.0] if cfg["lidar_crossing_speed"] else [0.0, -1.0]
             obs["lidar"] = gym.spaces.Box(
-                np.tile([0.0, -1.0], (cfg["lidar_beams"], 1)).astype(np.float32),
-                np.ones((cfg["lidar_beams"], 2), np.float32),
+                np.tile(low, (cfg["lidar_beams"], 1)).astype(np.float32),
+                np.ones((cfg["lidar_beams"], len(low)), np.float32),
             )
         if cfg["camera"]:
             shape = (cfg["camera_stack"], cfg["camera_size"], cfg["camera_size"])
@@ -497,7 +502,7 @@ class DrivingEnv(AbstractEnv):
             ego_obs.append(self.last_signal)
         obs = {"ego": np.clip(np.array(ego_obs), -5.0, 5.0).astype(np.float32)}
         if cfg["lidar"]:
-            dist, closing = lidar(
+            dist, closing, crossing = lidar(
                 ego.position,
                 ego.heading,
                 ego.velocity,
@@ -513,6 +518,8 @@ class DrivingEnv(AbstractEnv):
             if self.noise > 0:
                 dist = dist * (1.0 + self.noise * self.np_random.standard_normal(dist.shape))
             scaled = [np.clip(dist / cfg["lidar_range"], 0.0, 1.0), np.clip(closing / 50.0, -1.0, 1.0)]
+            if cfg["lidar_crossing_speed"]:
+                scaled.append(np.clip(crossing / 50.0, -1.0, 1.0))
             obs["lidar"] = np.stack(scaled, 1).astype(np.float32)
         if cfg["camera"]:
             frame = camera(

@@ -7,9 +7,12 @@ sector ``|θ − 2π k / B| ≤ π / B``: an object whose centre lies in the sec
 distance ``‖max(|o| − ½(l, w), 0)‖`` (``o``: the ego in the box frame) when that is nearer than the
 beam's hit, as highway-env's ``LidarObservation`` marks an obstacle's centre sector. So an object narrower
 than the gap between two beams (a pedestrian at 0.6 m is that beyond 12 m at 128 beams) is still seen at
-any range. Per beam it returns the distance (``max_range`` when nothing) and the closing speed
+any range. Per beam it returns the distance (``max_range`` when nothing), the closing speed
 ``−(v_obj − v_ego) · d̂`` of the object found (> 0 when approaching; 0 for road edges and misses), with
-``d̂`` the beam's direction for a hit and the direction to the centre for a sector's object.
+``d̂`` the beam's direction for a hit and the direction to the centre for a sector's object, and its
+crossing speed ``(v_obj − v_ego) · n̂``, ``n̂`` = ``d̂`` turned +90° (toward the next beam): the motion
+across the beam that a range and a closing speed alone show only over several scans (a pedestrian
+walking into the ego's lane, a car drifting toward it).
 
 Camera: an ego-centred, world-aligned ``H × W`` raster (``resolution`` m per pixel): off-road 0, road
 surface 0.25, lane lines 0.5, the ego 0.75, other objects 1.0, drawn with PIL.
@@ -36,11 +39,12 @@ def lidar(
     beams: int,
     max_range: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Distances ``[B]`` and closing speeds ``[B]`` (see the module docstring)."""
+    """Distances, closing speeds and crossing speeds, each ``[B]`` (see the module docstring)."""
     angles = ego_heading + np.arange(beams) * (2 * np.pi / beams)
     d = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # [B, 2]
     dist = np.full(beams, np.inf)
     closing = np.zeros(beams)
+    crossing = np.zeros(beams)
 
     # Road edges: horizontal lines y = c; t = (c − y_ego) / d_y for t > 0.
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -69,7 +73,9 @@ def lidar(
             t_obj = t_hit[np.arange(beams), j]
             obj_first = t_obj < dist
             dist = np.where(obj_first, t_obj, dist)
-            closing = np.where(obj_first, -np.sum((vel[j] - ego_velocity) * d, axis=1), 0.0)
+            rel_vel = vel[j] - ego_velocity  # [B, 2]
+            closing = np.where(obj_first, -np.sum(rel_vel * d, axis=1), 0.0)
+            crossing = np.where(obj_first, rel_vel[:, 1] * d[:, 0] - rel_vel[:, 0] * d[:, 1], 0.0)  # · (−d_y, d_x)
 
             # Sectors: each object at its nearest distance in the beam whose sector holds its centre.
             near = np.hypot(np.maximum(np.abs(ox) - hl, 0.0), np.maximum(np.abs(oy) - hw, 0.0))
@@ -82,12 +88,15 @@ def lidar(
             k, obj = k[nearer], first[nearer]
             to_centre = rel[obj] / np.maximum(np.linalg.norm(rel[obj], axis=1, keepdims=True), 1e-9)
             dist[k] = near[obj]
-            closing[k] = -np.sum((vel[obj] - ego_velocity) * to_centre, axis=1)
+            rel_vel = vel[obj] - ego_velocity
+            closing[k] = -np.sum(rel_vel * to_centre, axis=1)
+            crossing[k] = rel_vel[:, 1] * to_centre[:, 0] - rel_vel[:, 0] * to_centre[:, 1]
 
     miss = dist > max_range
     dist[miss] = max_range
     closing[miss] = 0.0
-    return dist, closing
+    crossing[miss] = 0.0
+    return dist, closing, crossing
 
 
 def _corners(rel: np.ndarray, headings: np.ndarray, lengths: np.ndarray, widths: np.ndarray) -> np.ndarray:

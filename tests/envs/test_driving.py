@@ -285,3 +285,14 @@ def test_renders_rgb_array():
     frame = env.render()
     assert frame.ndim == 3 and frame.shape[2] == 3 and frame.std() > 1
     env.close()
+
+
+def test_lidar_crossing_speed_adds_a_third_entry_per_beam():
+    env = gym.make("Driving-v0", lidar_crossing_speed=True, lidar_beams=32)
+    assert env.observation_space["lidar"].shape == (32, 3)
+    obs, _ = env.reset(seed=0)
+    for _ in range(20):
+        assert env.observation_space.contains(obs)
+        obs, *_ = env.step(env.action_space.sample())
+    with pytest.raises(ValueError, match="lidar_crossing_speed"):
+        gym.make("Driving-v0", lidar_crossing_speed="yes")

@@ -39,7 +39,7 @@ def test_a_pedestrian_between_two_beams_is_seen_in_its_sector_at_its_nearest_dis
     # 2.2 m to either side of a 0.6 m pedestrian, so no beam hits it.
     angle = np.deg2rad(3.5)
     centre = 60.0 * np.array([np.cos(angle), np.sin(angle)])
-    dist, closing = scan([centre], [(0.6, 0.6)], ego_velocity=(20.0, 0.0))
+    dist, closing, _ = scan([centre], [(0.6, 0.6)], ego_velocity=(20.0, 0.0))
     seen = np.flatnonzero(dist < RANGE)
     assert seen.tolist() == [1]
     expected = np.hypot(centre[0] - 0.3, centre[1] - 0.3)  # the box's nearest corner (axis-aligned box)
@@ -53,14 +53,14 @@ def test_a_beam_hit_nearer_than_the_sector_object_wins():
     truck = (32.5, 0.0)
     angle = bearing(2)
     pedestrian = 80.0 * np.array([np.cos(angle), np.sin(angle)])
-    dist, _ = scan([truck, pedestrian], [(5.0, 8.0), (0.6, 0.6)])
+    dist, _, _ = scan([truck, pedestrian], [(5.0, 8.0), (0.6, 0.6)])
     assert dist[2] == pytest.approx(30.0 / np.cos(angle), rel=1e-6)
 
 
 def test_each_sector_reports_its_nearest_object_with_that_objects_closing_speed():
     angle = np.deg2rad(-3.0)  # beam 127's sector (−2.8°), between beams
     direction = np.array([np.cos(angle), np.sin(angle)])
-    dist, closing = scan(
+    dist, closing, _ = scan(
         [50.0 * direction, 90.0 * direction + np.array([0.0, 0.0])],
         [(0.6, 0.6), (0.6, 0.6)],
         velocities=[(-5.0, 0.0), (0.0, 0.0)],
@@ -71,5 +71,23 @@ def test_each_sector_reports_its_nearest_object_with_that_objects_closing_speed(
 
 def test_sectors_turn_with_the_ego():
     # The ego heading 90°: an object straight "north" is in beam 0's sector.
-    dist, _ = scan([(0.7, 70.0)], [(0.6, 0.6)], heading=np.pi / 2)
+    dist, _, _ = scan([(0.7, 70.0)], [(0.6, 0.6)], heading=np.pi / 2)
     assert dist[0] < RANGE and np.count_nonzero(dist < RANGE) == 1
+
+
+@pytest.mark.parametrize("lateral", [1.2, -1.2])
+def test_an_object_crossing_a_beam_reports_its_speed_across_it(lateral):
+    # A wide box dead ahead walking sideways at 1.2 m/s (hit by beam 0 itself), and a pedestrian in beam 3's
+    # sector doing the same: the closing speed shows only the ego's approach, the crossing speed their walk
+    # (+ toward the next beam, counter-clockwise).
+    angle = bearing(3) + np.deg2rad(0.5)
+    pedestrian = 80.0 * np.array([np.cos(angle), np.sin(angle)])
+    dist, closing, crossing = scan(
+        [(40.0, 0.0), pedestrian], [(1.0, 4.0), (0.6, 0.6)], velocities=[(0.0, lateral)] * 2, ego_velocity=(20.0, 0.0)
+    )
+    assert dist[0] == pytest.approx(39.5) and closing[0] == pytest.approx(20.0)
+    assert crossing[0] == pytest.approx(lateral)
+    to_centre = pedestrian / np.linalg.norm(pedestrian)
+    assert crossing[3] == pytest.approx(lateral * to_centre[0] + 20.0 * to_centre[1], rel=1e-6)
+    misses = dist >= RANGE
+    assert misses.any() and not crossing[misses].any()
