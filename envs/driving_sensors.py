@@ -38,7 +38,7 @@ def lidar(
     road_edges: tuple[float, float],
     beams: int,
     max_range: float,
-) -> tuple[np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Distances, closing speeds and crossing speeds, each ``[B]`` (see the module docstring)."""
     angles = ego_heading + np.arange(beams) * (2 * np.pi / beams)
     d = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # [B, 2]
