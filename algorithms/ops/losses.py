@@ -45,10 +45,11 @@ def value_loss(values: torch.Tensor, targets: torch.Tensor, weights: torch.Tenso
     return 0.5 * masked_mean((values - targets.detach()) ** 2, weights)
 
 
-def adapt_kl_coeff(kl_coeff: float, mean_kl: float, kl_target: float) -> float:
-    """PPO's adaptive KL coefficient (Schulman et al. 2017, §4): ×1.5 above 2·target, ÷1.5 below ½·target."""
+def adapt_kl_coeff(kl_coeff: float, mean_kl: float, kl_target: float, kl_coeff_min: float = 0.0) -> float:
+    """PPO's adaptive KL coefficient (Schulman et al. 2017, §4): ×1.5 above 2·target, ÷1.5 below ½·target,
+    never below ``kl_coeff_min`` (from a floor β_min, β is back at β₀ after log(β₀/β_min)/log 1.5 updates)."""
     if mean_kl > 2.0 * kl_target:
         return kl_coeff * 1.5
     if mean_kl < 0.5 * kl_target:
-        return kl_coeff / 1.5
+        return max(kl_coeff / 1.5, kl_coeff_min)
     return kl_coeff

@@ -347,7 +347,9 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
                 popart = self._popart.setdefault(mid, PopArt(beta=cfg.value_norm_beta))
                 popart.update(targets, module.value_mean, module.value_std, module.value_head)
             if cfg.use_kl_loss:
-                self._kl_coeff[mid] = adapt_kl_coeff(self._kl_coeff.get(mid, cfg.kl_coeff), kl, cfg.kl_target)
+                self._kl_coeff[mid] = adapt_kl_coeff(
+                    self._kl_coeff.get(mid, cfg.kl_coeff), kl, cfg.kl_target, cfg.kl_coeff_min
+                )
             prox = self._prox_policy(mid)
             if prox is not None:
                 update_target_network(main_net=module, target_net=prox, tau=cfg.tau)

@@ -125,6 +125,12 @@ SETTINGS: tuple[Setting, ...] = (
     Setting("use_kl_loss", False, BOOL, "add `β KL(μ ‖ π_θ)`; β adapts toward `kl_target`"),
     Setting("kl_coeff", 0.2, number(0.0, 1e6), "initial β"),
     Setting("kl_target", 0.01, number(1e-9, 1e3), "target KL of the adaptive β"),
+    Setting(
+        "kl_coeff_min",
+        0.0,
+        number(0.0, 1e6),
+        "β's floor: below it β does not fall, so a run of small updates cannot switch the penalty off for good",
+    ),
     Setting("normalize_advantages", True, BOOL, "standardise `A^pg` per (mini)batch"),
     Setting("normalize_values", True, BOOL, "PopArt value-target normalisation"),
     Setting("value_norm_beta", 0.01, number(1e-9, 1.0), "PopArt statistics' step size β"),

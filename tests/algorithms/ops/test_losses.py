@@ -45,3 +45,12 @@ def test_adaptive_kl_coefficient():
     assert adapt_kl_coeff(0.2, mean_kl=0.05, kl_target=0.01) == 0.2 * 1.5
     assert adapt_kl_coeff(0.2, mean_kl=0.001, kl_target=0.01) == 0.2 / 1.5
     assert adapt_kl_coeff(0.2, mean_kl=0.01, kl_target=0.01) == 0.2
+
+
+def test_adaptive_kl_coefficient_stops_at_its_floor():
+    beta = 0.2
+    for _ in range(100):  # small updates only: ÷1.5 each, down to the floor and no further
+        beta = adapt_kl_coeff(beta, mean_kl=0.001, kl_target=0.05, kl_coeff_min=1e-3)
+    assert beta == 1e-3
+    assert adapt_kl_coeff(beta, mean_kl=0.2, kl_target=0.05, kl_coeff_min=1e-3) == 1e-3 * 1.5
+    assert adapt_kl_coeff(1e-12, mean_kl=0.001, kl_target=0.05) == 1e-12 / 1.5  # no floor by default
