@@ -159,7 +159,13 @@ def mean_std(xs: list[float]) -> str:
 
 
 # README's learning table: the tasks, Drover's env id for each, and the goal at 1M env steps.
-README_TASKS = (("Hopper", "Hopper-v5", 2000), ("Ant", "Ant-v5", 2000), ("CartPole", "CartPole-v1", None))
+README_TASKS = (
+    ("Hopper", "Hopper-v5", 2000),
+    ("Ant", "Ant-v5", 2000),
+    ("Walker2d", "Walker2d-v5", None),
+    ("HalfCheetah", "HalfCheetah-v5", None),
+    ("CartPole", "CartPole-v1", None),
+)
 
 
 def readme_learning_table() -> str:
