@@ -63,7 +63,7 @@ def test_traffic_trajectories_are_identical_to_highway_envs_idm(seed, monkeypatc
     assert _same(ours, stock)
 
 
-def test_traffic_acts_faster_than_highway_envs_idm(monkeypatch):
+def test_traffic_acts_faster_than_highway_envs_idm():
     env = DrivingEnv(**DENSE)
     env.reset(seed=0)
     drivers = [v for v in env.road.vehicles if v is not env.vehicle]
@@ -77,6 +77,9 @@ def test_traffic_acts_faster_than_highway_envs_idm(monkeypatch):
                 act(v)
         return time.perf_counter() - start
 
-    stock = min(seconds(lambda v: IDMVehicle.act(v)) for _ in range(3))
-    ours = min(seconds(lambda v: v.act()) for _ in range(3))
-    assert ours < 0.8 * stock, (ours, stock)
+    # Interleaved and the best of ten each, so that a burst of load on the machine slows both alike.
+    stock, ours = [], []
+    for _ in range(10):
+        stock.append(seconds(lambda v: IDMVehicle.act(v)))
+        ours.append(seconds(lambda v: v.act()))
+    assert min(ours) < 0.8 * min(stock), (min(ours), min(stock))
