@@ -3,6 +3,7 @@ trains with the Redis sample queue."""
 
 from __future__ import annotations
 
+import math
 import os
 import signal
 import subprocess
@@ -18,6 +19,7 @@ from tests.redis_server import RedisServer
 
 ROOT = Path(__file__).resolve().parents[2]
 pytestmark = pytest.mark.slow
+LEARNED = 50.0  # an episode return mean (RLlib's window of recent episodes) far above random play's ≈ 22
 
 
 class _Actor:
@@ -54,21 +56,25 @@ class _Actor:
         return "".join(self.lines)
 
 
-def _train_until(algo, actors: list[_Actor], env_steps: int, max_iterations: int = 300) -> list[dict]:
-    """Iterations until the run's own runners have sampled ``env_steps``, every actor has pushed and the
-    learner has taken external steps in (or until an actor has exited: the caller's assertions show its
-    output).
+def _train_until(algo, actors: list[_Actor], learned: float, env_steps: int, max_iterations: int = 500) -> list[dict]:
+    """Iterations until some episode mean has passed ``learned``, every actor has pushed and some of the
+    learner's steps were external, or until the learner has taken ``env_steps`` in from Redis (the
+    runners' and the actors'), or an actor has exited (the caller's assertions show its output).
 
     A budget in env steps, not iterations: an iteration holds fewer steps on a loaded machine, and the
-    actors' first samples come after their start-up (seconds of imports), not after N iterations."""
+    actors' first samples come after their start-up (seconds of imports), not after N iterations. The
+    steps the learner received, not those the run's own runner sampled: the two actors outrun it for
+    the CPU, and its share of it varies from run to run several times over."""
     results: list[dict] = []
+    best = -math.inf
     while len(results) < max_iterations:
         results.append(algo.train())
         if any(a.proc.poll() is not None for a in actors):
             break
-        sampled = results[-1].get("num_env_steps_sampled_lifetime", 0)
-        external = results[-1]["sample_queue"]["num_env_steps_received_external"]
-        if sampled >= env_steps and external > 0 and all(a.has_pushed() for a in actors):
+        best = max(best, results[-1]["env_runners"].get("episode_return_mean", -math.inf))
+        queue = results[-1]["sample_queue"]
+        fed = queue["num_env_steps_received_external"] > 0 and all(a.has_pushed() for a in actors)
+        if (fed and best > learned) or queue["num_env_steps_received"] >= env_steps:
             break
     return results
 
@@ -84,7 +90,6 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local, tmp_
     weights it pulls from Redis, one with a ``drover export --stochastic`` file (``--policy``, behaviour
     log-probabilities from the graph); a malformed message is rejected; training improves the policy
     with finite figures (with the observation filter, whose statistics travel as plain arrays)."""
-    import math
 
     from app.policy.export import export_policy
     from app.train import save_checkpoint
@@ -114,7 +119,7 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local, tmp_
             raw = redis.Redis.from_url(server.url)
             raw.rpush("drover:trajectories", b"\x93garbage")  # a malformed message arrives too
             raw.rpush("drover:trajectory_steps", 1)
-            results = _train_until(algo, actors, env_steps=40_000)
+            results = _train_until(algo, actors, learned=LEARNED, env_steps=300_000)
             queue = results[-1]["sample_queue"]
             published = int(raw.hget("drover:weights", "version"))
         finally:
@@ -134,7 +139,7 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local, tmp_
     # An iteration in which no episode ended reports NaN (RLlib's empty window).
     returns = [r["env_runners"].get("episode_return_mean", math.nan) for r in results]
     # Training on what came through Redis improves the policy (random ≈ 22).
-    assert max(x for x in returns if math.isfinite(x)) > 40, returns
+    assert max(x for x in returns if math.isfinite(x)) > LEARNED, returns
 
     # An iteration whose learner reported nothing (IMPALA collects the learner thread's metrics every
     # BATCHES_PER_AGGREGATION updates) keeps the keys with NaN (RLlib's empty window): only iterations
