@@ -40,8 +40,9 @@ class _Actor:
         self._reader.start()
 
     def has_pushed(self) -> bool:
-        """Whether a progress line (``external actor: N steps | ...``) has come: it has pushed samples."""
-        return any(" steps | " in line for line in list(self.lines))
+        """Whether a progress line (``external actor: N steps | ...``) or its last line (``external actor:
+        done, ...``, after ``--max-steps``) has come: it has pushed samples."""
+        return any(" steps | " in line or line.startswith("external actor: done") for line in list(self.lines))
 
     def stop(self) -> str:
         """SIGTERM (the actor stops after its current sample), then its output; SIGKILL to its process
@@ -59,7 +60,8 @@ class _Actor:
 def _train_until(algo, actors: list[_Actor], learned: float, env_steps: int, max_iterations: int = 500) -> list[dict]:
     """Iterations until some episode mean has passed ``learned``, every actor has pushed and some of the
     learner's steps were external, or until the learner has taken ``env_steps`` in from Redis (the
-    runners' and the actors'), or an actor has exited (the caller's assertions show its output).
+    runners' and the actors'), or an actor has failed (exited non-zero: the caller's assertions show its
+    output; one that ran out its ``--max-steps`` exits 0).
 
     A budget in env steps, not iterations: an iteration holds fewer steps on a loaded machine, and the
     actors' first samples come after their start-up (seconds of imports), not after N iterations. The
@@ -69,7 +71,7 @@ def _train_until(algo, actors: list[_Actor], learned: float, env_steps: int, max
     best = -math.inf
     while len(results) < max_iterations:
         results.append(algo.train())
-        if any(a.proc.poll() is not None for a in actors):
+        if any(a.proc.poll() not in (None, 0) for a in actors):
             break
         best = max(best, results[-1]["env_runners"].get("episode_return_mean", -math.inf))
         queue = results[-1]["sample_queue"]
@@ -115,7 +117,9 @@ def test_learner_trains_on_runner_and_external_samples_via_redis(ray_local, tmp_
             policy = tmp_path / "policy.onnx"
             spec = export_policy(checkpoint, "onnx", policy, deterministic=False)
             assert not spec["deterministic"] and spec["env"] == "CartPole-v1"
-            actors = [_Actor(server.url), _Actor(server.url, "--policy", str(policy))]
+            # The file's policy is the first iteration's (near random) and never changes: the actor acting
+            # with it stops after --max-steps, so its stale samples do not make up most of each batch.
+            actors = [_Actor(server.url), _Actor(server.url, "--policy", str(policy), "--max-steps", "5000")]
             raw = redis.Redis.from_url(server.url)
             raw.rpush("drover:trajectories", b"\x93garbage")  # a malformed message arrives too
             raw.rpush("drover:trajectory_steps", 1)
