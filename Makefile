@@ -31,15 +31,17 @@ install: $(STAMP)
 train: system-deps $(STAMP)
 	$(PY) -m app train --env Spider-v0 --stop-time-s 540 --output runs/spider
 
-# CI calls `make test`: lint, type check, then the whole suite.
+# CI calls `make test`: lint, type check, then the whole suite in two pytest-xdist workers (each with its
+# own embedded Ray: the training tests wait on env steps, not on the clock, so the two share the cores).
+TEST_WORKERS ?= 2
 test: system-deps $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
-	$(PY) -m pytest -q --durations=20
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --durations=20
 
 # The suite minus the learning runs (tests marked `slow`): a few minutes on a 2-core machine.
 test-fast: system-deps $(STAMP)
-	$(PY) -m pytest -q -m "not slow"
+	$(PY) -m pytest -q -n $(TEST_WORKERS) -m "not slow"
 
 lint: $(STAMP)
 	$(PY) -m ruff check . && $(PY) -m ruff format --check .
