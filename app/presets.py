@@ -116,7 +116,8 @@ KIND_DEFAULTS: dict[str, Preset] = {
 # KL terms: with no entropy bonus σ shrinks, and a fixed learning rate's step in the action means moves
 # π_θ / π_prox as δ / σ. γ = 0.995, a horizon 1 / (1 − γ) of 200 steps: Σ_t γ^t r_t under γ = 0.99 (100
 # steps) barely tells a fast gait that falls after two horizons from a steady one that lasts the episode.
-# docs/benchmarks.md#learning has what each setting was worth on Hopper and Ant.
+# SiLU units (x σ(x)) in both MLPs in place of ReLU. docs/benchmarks.md#learning has what each setting
+# was worth on Hopper and Ant.
 KIND_DEFAULTS["continuous"]["training"].update(
     {
         "gamma": 0.995,
@@ -127,6 +128,7 @@ KIND_DEFAULTS["continuous"]["training"].update(
         "kl_target": 0.05,
     }
 )
+KIND_DEFAULTS["continuous"]["model"]["activation"] = "silu"
 
 # On top of the kind's defaults when the observation holds images: pixels enter the CNN scaled to [0, 1]
 # (uint8 ÷ 255) rather than standardised per pixel by the observation filter, and the MLP after the
