@@ -81,6 +81,9 @@ class IterationMetrics:
     # The mean return of the last SMOOTHING_EPISODES episodes, across iterations: RLlib's
     # ``episode_return_mean`` is the mean of the episodes that ended in this iteration only.
     episode_return_mean_last_100: float = math.nan
+    # Kickstarting (kickstart_coeff > 0): ‖m_θ − a_T‖² to the teacher's actions, and its weight λ_KS.
+    kickstart_loss: float = math.nan
+    kickstart_coeff: float = math.nan
 
     def row(self) -> dict[str, Any]:
         return asdict(self)
@@ -166,4 +169,6 @@ class MetricsTracker:
             env_runner_restarts=int(_get(result, "fault_tolerance", "num_remote_worker_restarts", default=0)),
             env_step_failures=int(_get(result, "env_runners", "num_env_step_failures", default=0)),
             episode_return_mean_last_100=self.recent.mean(),
+            kickstart_loss=_get(result, *learner, "kickstart_loss"),
+            kickstart_coeff=_get(result, *learner, "kickstart_coeff"),
         )

@@ -56,6 +56,13 @@ Speed/fidelity trade-off: one highway-env physics step per action at ``policy_fr
 (stock highway-env integrates at 15 Hz with 1–5 Hz decisions); at 35 m/s a car moves 3.5 m per
 step, less than a car length, so collisions do not tunnel. Collisions are checked for the ego only
 (traffic–traffic contacts are not simulated, as in highway-env's ``highway-fast-v0``).
+
+Teacher (``teacher="idm"``, off by default): every reset and non-final step's info also holds
+``info["teacher_action"]``, what the IDM/MOBIL reference driver without memory
+(``envs.driving_reference``, ``stateless=True``; privileged: it reads the simulator's state) would do in
+the new state, throttle and brake unclipped; the policy's observation is unchanged. VTracePPO's
+``kickstart_coeff`` trains on it (``algorithms.vtrace_ppo.kickstarting``).
+
 Termination: collision, leaving the road by more than 2 m, or arrival; truncation at ``duration_s``.
 A crash's ``info["hit"]`` says what was hit and where (``DrivingEnv._hit``).
 """
@@ -115,6 +122,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "camera_stack": 4,
     "camera_resolution": 0.75,
     "discrete_controls": False,
+    "teacher": None,
     "max_steering": 0.3,
     "max_acceleration": 3.0,
     "max_braking": 8.0,
@@ -133,6 +141,7 @@ _RANGES = {
     "pedestrians": (0, 10, True),
 }
 EGO_SIZE = 9
+TEACHER_ACTION = "teacher_action"  # info key of the teacher's action (``teacher="idm"``)
 RSS_RESPONSE_S = 0.5  # ρ: the response time the safe_distance term allows before braking
 SIDE_CLEARANCE_M = 1.0  # the side_clearance term's free gap: passing in the next lane's centre leaves 2 m
 
@@ -162,6 +171,9 @@ class DrivingEnv(AbstractEnv):
         check_choice(ENV_NAME, "lidar", cfg["lidar"], (True, False))
         check_choice(ENV_NAME, "lidar_crossing_speed", cfg["lidar_crossing_speed"], (True, False))
         check_choice(ENV_NAME, "discrete_controls", cfg["discrete_controls"], (True, False))
+        check_choice(ENV_NAME, "teacher", cfg["teacher"], (None, "idm"))
+        if cfg["teacher"] is not None and cfg["discrete_controls"]:
+            raise ValueError(f"{ENV_NAME}: teacher {cfg['teacher']!r} needs discrete_controls=False (a Box action)")
         check_range(ENV_NAME, "policy_frequency", cfg["policy_frequency"], 1, 100)
         check_range(ENV_NAME, "lidar_beams", cfg["lidar_beams"], 4, 1024)
         check_range(ENV_NAME, "camera_size", cfg["camera_size"], 8, 512)
@@ -295,7 +307,14 @@ class DrivingEnv(AbstractEnv):
         self.time = 0.0
         self.steps = 0
         self._reset()
-        return self._observe(), {"scenario": self.scenario()}
+        info: dict[str, Any] = {"scenario": self.scenario()}
+        if self.cfg["teacher"] is not None:
+            from envs.driving_reference import IdmMobilDriver  # it imports this module
+
+            self._teacher = IdmMobilDriver(self, stateless=True)
+            self._teacher.reset()
+            info[TEACHER_ACTION] = self._teacher_action()
+        return self._observe(), info
 
     def scenario(self) -> dict[str, float]:
         """The parameters drawn for this episode."""
@@ -364,7 +383,13 @@ class DrivingEnv(AbstractEnv):
             "lane": self.ego_lane,
             "turn_signal": signal,
         }
+        if self.cfg["teacher"] is not None and not (terminated or truncated):
+            info[TEACHER_ACTION] = self._teacher_action()
         return self._observe(), reward, terminated, truncated, info
+
+    def _teacher_action(self) -> np.ndarray:
+        """The teacher's action for the current state, throttle and brake unclipped (``IdmMobilDriver.act``)."""
+        return np.asarray(self._teacher.act(clip=False), np.float32)
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

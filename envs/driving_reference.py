@@ -44,10 +44,12 @@ class _Standing(Vehicle):
 class IdmMobilDriver:
     """Acts in one ``Driving-v0`` env (``env.unwrapped``); call :meth:`reset` after every ``env.reset``."""
 
-    def __init__(self, env: DrivingEnv) -> None:
+    def __init__(self, env: DrivingEnv, stateless: bool = False) -> None:
+        """``stateless``: no memory between steps (see :meth:`act`), for labelling a student's states."""
         if not isinstance(env, DrivingEnv):
             raise ValueError(f"the idm policy drives Driving-v0 only, not {type(env).__name__}")
         self.env = env
+        self.stateless = stateless
 
     def reset(self) -> None:
         env, mu = self.env, self.env.friction
@@ -135,9 +137,14 @@ class IdmMobilDriver:
         return gain > idm.LANE_CHANGE_MIN_ACC_GAIN
 
     # --- acting --------------------------------------------------------------------------------
-    def act(self) -> Any:
+    def act(self, clip: bool = True) -> Any:
+        """The action for the current state (call once per env step: the lane-change timer and turn
+        signal advance by ``dt``). ``clip=False``: throttle and brake unclipped, ``a ÷ (μ a_max)`` and
+        ``−a ÷ (μ b_max)``, so that the one not in use is negative (a teacher's label, ``teacher="idm"``)."""
         env, ego, dt = self.env, self.ego, self.env.dt
         env.road.index_lanes()  # neighbour lists for the current positions (the env rebuilds them in its step)
+        if self.stateless:
+            return self._act_stateless(clip)
         lane, y = self.lane(ego), float(ego.position[1])
         self.timer += dt
         settled = self.target == lane and abs(y - LANE_WIDTH * lane) < 1.0
@@ -160,7 +167,22 @@ class IdmMobilDriver:
             leader = self.neighbours(self.origin)[0]  # still beside the lane being left
             if leader is not None:
                 accel = min(accel, self._creep(leader))
-        return self._action(self._steering(steer_lane), accel, signal)
+        return self._action(self._steering(steer_lane), accel, signal, clip)
+
+    def _act_stateless(self, clip: bool) -> Any:
+        """What the driver does from this state alone: MOBIL every step from the lane the ego is in (no
+        decision timer, no signal delay), steering to the lane it picks. A stateful driver's labels on
+        states it did not drive to depend on what it decided earlier (a lane change the ego did not
+        follow keeps its steering toward a lane the ego is not changing to), which no observation shows."""
+        env, ego = self.env, self.ego
+        lane = self.lane(ego)
+        target = next((s for s in (lane - 1, lane + 1) if 0 <= s < env.lanes and self.mobil(s)), lane)
+        accel = self.lane_accel(target, self.neighbours(target)[0])
+        if target != lane:  # still in the lane being left: also behind its leader
+            leader = self.neighbours(lane)[0]
+            if leader is not None:
+                accel = min(accel, self._creep(leader))
+        return self._action(self._steering(target), accel, int(np.sign(target - lane)), clip)
 
     def _creep(self, leader: Vehicle) -> float:
         """IDM toward ``leader`` with the gap reduced to contact + 1 m: lets the ego pull out of a queue."""
@@ -180,10 +202,11 @@ class IdmMobilDriver:
         delta_max = min(env.cfg["max_steering"], float(np.arctan(env.friction * GRAVITY * ego.LENGTH / v**2)))
         return float(np.clip(delta / delta_max, -1.0, 1.0))
 
-    def _action(self, steering: float, accel: float, signal: int) -> Any:
+    def _action(self, steering: float, accel: float, signal: int, clip: bool = True) -> Any:
         cfg, mu = self.env.cfg, self.env.friction
-        throttle = float(np.clip(accel / (mu * cfg["max_acceleration"]), 0.0, 1.0))
-        brake = float(np.clip(-accel / (mu * cfg["max_braking"]), 0.0, 1.0))
+        throttle, brake = accel / (mu * cfg["max_acceleration"]), -accel / (mu * cfg["max_braking"])
+        if clip:
+            throttle, brake = float(np.clip(throttle, 0.0, 1.0)), float(np.clip(brake, 0.0, 1.0))
         controls = np.array([steering, throttle, brake], np.float32)
         if cfg["discrete_controls"]:
             return {"controls": controls, "turn_signal": signal + 1}

@@ -33,7 +33,8 @@ from ray.rllib.core.learner.torch.torch_learner import TorchLearner
 from ray.rllib.core.learner.training_data import TrainingData
 from ray.rllib.core.learner.utils import make_target_network, update_target_network
 from ray.rllib.utils.annotations import override
-from ray.rllib.utils.metrics import WEIGHTS_SEQ_NO
+from ray.rllib.utils.metrics import NUM_ENV_STEPS_SAMPLED_LIFETIME, WEIGHTS_SEQ_NO
+from ray.rllib.utils.schedules.scheduler import Scheduler
 
 from algorithms.ops.losses import (
     adapt_kl_coeff,
@@ -46,6 +47,7 @@ from algorithms.ops.popart import PopArt
 from algorithms.ops.vtrace import VTraceReturns, vtrace
 from algorithms.rllib_compat import IMPALALearnerInternals, make_time_major
 from algorithms.transport.learner_queue import DropOldestQueue
+from algorithms.vtrace_ppo.kickstarting import TEACHER_ACTIONS, kickstart_loss
 
 PROX_LOGP = "prox_logp"
 PROX_POLICY = "prox_policy"  # the learner state's key of the EWMA proximal policies' weights
@@ -147,6 +149,7 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
         self._kl_coeff: dict[str, float] = {}
         self._batch_stats: dict[str, BatchStatistics] = {}
         self._prox: dict[str, torch.nn.Module] = {}
+        self._kickstart: dict[str, Scheduler] = {}
         self._queue_dropped_logged = 0
 
     @override(TorchLearner)
@@ -274,6 +277,14 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
         kl = masked_mean(tm(behaviour.kl(dist)), weights)
         if config.use_kl_loss:
             total = total + self._kl_coeff.setdefault(module_id, config.kl_coeff) * kl
+        kickstart = {}
+        if TEACHER_ACTIONS in batch:  # L_KS (algorithms.vtrace_ppo.kickstarting)
+            mean = fwd_out[Columns.ACTION_DIST_INPUTS][..., : batch[TEACHER_ACTIONS].shape[-1]]
+            flat_weights = weights if config.shuffle_batch_per_epoch else weights.transpose(0, 1).reshape(-1)
+            ks_loss = kickstart_loss(mean, batch[TEACHER_ACTIONS], flat_weights)
+            ks_coeff = self._kickstart_coeff(module_id).get_current_value()
+            total = total + ks_coeff * ks_loss
+            kickstart = {"kickstart_loss": ks_loss, "kickstart_coeff": ks_coeff}
 
         with torch.no_grad():
             ratio = torch.exp(prox_logp - behaviour_logp)
@@ -295,6 +306,7 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
                 "value_mean": mu,
                 "value_std": sigma,
                 "explained_variance": explained_var,
+                **kickstart,
             },
             key=module_id,
             window=1,
@@ -333,6 +345,22 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
             mask=mask,
         )
         return _Targets(vtrace=vt, mask=mask, weights=weights, values=values)
+
+    def _kickstart_coeff(self, mid: str) -> Scheduler:
+        """λ_KS's schedule for module ``mid`` (``kickstart_coeff``: a number or ``[[t, λ], ...]``)."""
+        if mid not in self._kickstart:
+            self._kickstart[mid] = Scheduler(
+                fixed_value_or_schedule=self.config.get_config_for_module(mid).kickstart_coeff,
+                framework=self.framework,
+                device=self._device,
+            )
+        return self._kickstart[mid]
+
+    @override(IMPALALearner)
+    def before_gradient_based_update(self, *, timesteps: dict[str, Any]) -> None:
+        super().before_gradient_based_update(timesteps=timesteps)
+        for mid in self._kickstart:
+            self._kickstart[mid].update(timestep=timesteps.get(NUM_ENV_STEPS_SAMPLED_LIFETIME, 0))
 
     # --- per batch, after the passes ------------------------------------------------------------
     @override(Learner)

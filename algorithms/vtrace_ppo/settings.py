@@ -131,6 +131,13 @@ SETTINGS: tuple[Setting, ...] = (
         number(0.0, 1e6),
         "β's floor: below it β does not fall, so a run of small updates cannot switch the penalty off for good",
     ),
+    Setting(
+        "kickstart_coeff",
+        0.0,
+        or_schedule(number(0.0, 1e6)),
+        "λ_KS, weight of the kickstarting loss `‖m_θ(s) − a_T(s)‖²` toward the teacher's actions in "
+        "`info['teacher_action']` (Schmitt et al. 2018; `algorithms.vtrace_ppo.kickstarting`); 0: off",
+    ),
     Setting("normalize_advantages", True, BOOL, "standardise `A^pg` per (mini)batch"),
     Setting("normalize_values", True, BOOL, "PopArt value-target normalisation"),
     Setting("value_norm_beta", 0.01, number(1e-9, 1.0), "PopArt statistics' step size β"),

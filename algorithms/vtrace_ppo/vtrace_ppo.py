@@ -32,6 +32,7 @@ import ray
 from ray.rllib.algorithms.algorithm_config import AlgorithmConfig, NotProvided
 from ray.rllib.algorithms.impala.impala import IMPALA, IMPALAConfig
 from ray.rllib.connectors.env_to_module import EnvToModulePipeline, FlattenObservations
+from ray.rllib.connectors.learner import AddColumnsFromEpisodesToTrainBatch
 from ray.rllib.core import (
     COMPONENT_ENV_TO_MODULE_CONNECTOR,
     COMPONENT_LEARNER,
@@ -66,6 +67,7 @@ from algorithms.transport.redis_env_runner import RedisEnvRunner
 from algorithms.transport.redis_queue import RedisSampleQueue, check_redis_url
 from algorithms.transport.runner_spec import runner_spec
 from algorithms.transport.trajectory_codec import EpisodeSpec, encode_weights
+from algorithms.vtrace_ppo.kickstarting import AddTeacherActions
 from algorithms.vtrace_ppo.learner import InProcessEpisodes, VTracePPOTorchLearner
 from algorithms.vtrace_ppo.rl_module import ActorCriticModule, validate_model_config
 from algorithms.vtrace_ppo.settings import ADDED_TRAINING, SETTINGS, UNUSED_INHERITED
@@ -186,6 +188,21 @@ class VTracePPOConfig(IMPALAConfig):
             pipeline.append(
                 BatchedActionsToEnv(normalize_actions=self.normalize_actions, clip_actions=self.clip_actions)
             )
+        return pipeline
+
+    @override(IMPALAConfig)
+    def build_learner_connector(self, input_observation_space, input_action_space, device=None):
+        """IMPALA's pipeline; with ``kickstart_coeff`` on, ``AddTeacherActions`` after RLlib's columns
+        (``algorithms.vtrace_ppo.kickstarting``)."""
+        pipeline = super().build_learner_connector(input_observation_space, input_action_space, device)
+        if self.kickstart_coeff != 0.0:
+            piece = AddTeacherActions(
+                input_observation_space, input_action_space, normalize_actions=self.normalize_actions
+            )
+            if AddColumnsFromEpisodesToTrainBatch in [type(c) for c in pipeline.connectors]:
+                pipeline.insert_after(AddColumnsFromEpisodesToTrainBatch, piece)
+            else:
+                pipeline.prepend(piece)
         return pipeline
 
     def _batched_connectors(self, defaults_added: bool) -> bool:

@@ -61,3 +61,58 @@ def test_stalled_cars_and_pedestrians_are_passed_or_yielded_to():
 def test_only_driving_is_driven():
     with pytest.raises(ValueError, match="Driving-v0 only"):
         IdmMobilDriver(gym.make("CartPole-v1").unwrapped)
+
+
+def test_the_teacher_labels_are_the_stateless_drivers_actions_with_throttle_and_brake_unclipped():
+    """``teacher="idm"``: every reset and non-final step's info holds what the stateless driver would do
+    in the new state; acting on the labels (clipped to the action space) drives exactly as that driver
+    itself does, and the unclipped throttle or brake is negative while the other pedal is in use."""
+    kw = {**HAZARDS, "duration_s": 10.0}
+    env, labelled = gym.make("Driving-v0", **kw), gym.make("Driving-v0", teacher="idm", **kw)
+    driver = IdmMobilDriver(env.unwrapped, stateless=True)
+    env.reset(seed=3)
+    driver.reset()
+    _, info = labelled.reset(seed=3)
+    low, high = labelled.action_space.low, labelled.action_space.high
+    done, steps, both_pedals = False, 0, 0
+    while not done:
+        label = info["teacher_action"]
+        action = driver.act()
+        assert np.allclose(np.clip(label, low, high), action, atol=1e-6)
+        both_pedals += int(label[1] > 0 and label[2] > 0)
+        _, reward, terminated, truncated, info = labelled.step(np.clip(label, low, high))
+        _, reward_ref, *_ = env.step(action)
+        assert reward == pytest.approx(reward_ref)
+        done, steps = terminated or truncated, steps + 1
+        assert ("teacher_action" in info) != done  # no label after the last step
+    assert steps == 100 and both_pedals == 0
+
+
+def test_the_stateless_driver_drives_safely_and_its_labels_depend_on_the_state_alone():
+    """The teacher's driver has no memory: on hazards it collides in none of 20 episodes, and a fresh
+    driver labels every state as the one that drove there."""
+    env = gym.make("Driving-v0", **HAZARDS)
+    driver, fresh = IdmMobilDriver(env.unwrapped, stateless=True), IdmMobilDriver(env.unwrapped, stateless=True)
+    crashes, distance = 0, []
+    for seed in range(20):
+        env.reset(seed=seed)
+        driver.reset()
+        done = False
+        while not done:
+            action = driver.act()
+            fresh.reset()
+            assert np.array_equal(fresh.act(), action)
+            _, _, terminated, truncated, info = env.step(action)
+            done = terminated or truncated
+        crashes += int(info["crashed"])
+        distance.append(info["distance"])
+    assert crashes == 0 and np.mean(distance) > 300.0
+
+
+def test_the_teacher_setting_is_checked():
+    with pytest.raises(ValueError, match="'teacher' = 'mpc'; allowed values"):
+        gym.make("Driving-v0", teacher="mpc")
+    with pytest.raises(ValueError, match="needs discrete_controls=False"):
+        gym.make("Driving-v0", teacher="idm", discrete_controls=True)
+    _, info = gym.make("Driving-v0").reset(seed=0)
+    assert "teacher_action" not in info  # off by default

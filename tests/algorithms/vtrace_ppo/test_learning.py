@@ -75,3 +75,29 @@ def test_driving_return_rises_above_random_driving(ray_local):
     """Driving-v0 on easy roads: the mean return rises from a random policy's −228 above −100."""
     best, steps, first = run("Driving-v0", DRIVING_THRESHOLD, DRIVING_BUDGET, {"env": DRIVING_EASY})
     assert best >= DRIVING_THRESHOLD, f"best {best:.1f} (first {first:.1f}) after {steps} steps"
+
+
+# Kickstarting on Driving-v0's default roads with the IDM/MOBIL teacher, λ_KS = 10 (seed 0, 2 runners):
+# the kickstarting loss ‖m_θ − ā_T‖² was 3.3 on the first update and 0.83 by 21k env steps, 0.3–1.3 after
+# (the labels of a student's states are noisier than the teacher's own). The mean of three consecutive
+# updates' losses below 1.5 within 40k env steps is the measured fall with room for the run-to-run spread.
+KICKSTART_THRESHOLD, KICKSTART_BUDGET = 1.5, 40_000
+
+
+def test_kickstarting_pulls_the_policy_toward_the_teachers_actions(ray_local):
+    overrides = {"env": {"teacher": "idm"}, "training": {"kickstart_coeff": 10.0}}
+    config = Experiment(env="Driving-v0", seed=0, overrides=overrides).build_config()
+    algo = config.build_algo()
+    losses, steps = [], 0
+    try:
+        while steps < KICKSTART_BUDGET and not (len(losses) >= 3 and sum(losses[-3:]) / 3 < KICKSTART_THRESHOLD):
+            result = algo.train()
+            steps = result["env_runners"].get("num_env_steps_sampled_lifetime", 0) or 0
+            loss = result.get("learners", {}).get("default_policy", {}).get("kickstart_loss")
+            if loss is not None and math.isfinite(loss):
+                losses.append(float(loss))
+    finally:
+        algo.stop()
+    print(f"kickstart_loss: first {losses[:1]}, last {losses[-1:]} after {steps} env steps")
+    assert losses and losses[0] > 2.0, losses[:3]  # the untrained policy is far from the teacher
+    assert sum(losses[-3:]) / 3 < KICKSTART_THRESHOLD, f"{losses[-5:]} after {steps} env steps"
