@@ -119,6 +119,10 @@ class VTracePPOConfig(IMPALAConfig):
                     kind = type(self.sample_queue).__name__
                     error = f"sample_queue is a {kind}; allowed values: {setting.allowed_text}"
                 raise ValueError(error)
+        if self.kickstart_coeff != 0.0 and self.sample_queue != "ray":
+            raise ValueError(
+                "kickstart_coeff needs sample_queue = 'ray': Redis messages carry no infos, so no teacher actions"
+            )
         T = self.get_rollout_fragment_length() if self.rollout_fragment_length != "auto" else None
         if self.shuffle_batch_per_epoch:
             if not (

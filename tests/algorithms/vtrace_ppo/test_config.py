@@ -86,8 +86,9 @@ NON_DEFAULT = {
 
 def test_every_added_setting_reaches_the_config():
     assert set(NON_DEFAULT) == set(ADDED_TRAINING)
-    config = base().training(**NON_DEFAULT)
+    config = base().training(**{k: v for k, v in NON_DEFAULT.items() if k != "kickstart_coeff"})
     config.validate()
+    config.training(kickstart_coeff=NON_DEFAULT["kickstart_coeff"])  # not over Redis (test_kickstarting)
     for name, value in NON_DEFAULT.items():
         assert BY_NAME[name].default != value, name
         assert getattr(config, name) == value, name

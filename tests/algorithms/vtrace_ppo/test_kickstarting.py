@@ -91,3 +91,11 @@ def test_the_learner_pipeline_adds_the_column_aligned_with_the_observations():
     _, plain = _learner(0.0)
     batch = plain._learner_connector(rl_module=plain.module, batch={}, episodes=episodes, shared_data={}, metrics=None)
     assert TEACHER_ACTIONS not in batch["default_policy"]
+
+
+def test_kickstarting_over_redis_is_refused():
+    """Redis messages carry no infos: the teacher's actions would never reach the learner."""
+    config = VTracePPOConfig().environment("Pendulum-v1").training(kickstart_coeff=1.0)
+    config.training(sample_queue="redis://127.0.0.1:6379/0")
+    with pytest.raises(ValueError, match="kickstart_coeff needs sample_queue = 'ray'"):
+        config.validate()
