@@ -13,8 +13,9 @@ learner adds, for a Box action and a Gaussian policy with mean ``m_θ``:
 with ``ā_T`` the teacher's action in the module's units (``normalize_actions``: ``2 (a − low) ÷ (high −
 low) − 1``) clipped to ``[−1 − MARGIN, 1 + MARGIN]``: an unclipped label past a bound (a brake command
 while accelerating) pulls the mean past it, so the clipped action is the teacher's. The regression
-moves the mean only (a deterministic teacher has no σ to match); the entropy of the RL loss keeps σ.
-Steps without a label (the bootstrap step IMPALA appends, a final step) get weight 0.
+moves the mean only (a deterministic teacher has no σ to match); σ is left to the RL loss. Steps with
+weight 0 in the RL loss (IMPALA's appended bootstrap step, stale steps) and steps without a label (an
+episode's final observation) add nothing.
 """
 
 from __future__ import annotations
