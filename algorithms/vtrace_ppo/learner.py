@@ -349,10 +349,9 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
     def _kickstart_coeff(self, mid: str) -> Scheduler:
         """λ_KS's schedule for module ``mid`` (``kickstart_coeff``: a number or ``[[t, λ], ...]``)."""
         if mid not in self._kickstart:
+            # A CPU scalar (as RLlib's own Scheduler.update leaves its values): it multiplies a GPU loss too.
             self._kickstart[mid] = Scheduler(
-                fixed_value_or_schedule=self.config.get_config_for_module(mid).kickstart_coeff,
-                framework=self.framework,
-                device=self._device,
+                fixed_value_or_schedule=self.config.get_config_for_module(mid).kickstart_coeff, framework="torch"
             )
         return self._kickstart[mid]
 
