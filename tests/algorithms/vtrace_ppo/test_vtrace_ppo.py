@@ -143,10 +143,12 @@ def test_runners_do_not_wait_for_a_slow_learner(ray_local, monkeypatch):
     monkeypatch.setattr(VTracePPOTorchLearner, "compute_loss_for_module", slow_loss)
     algo = small_config(num_epochs=4, minibatch_size=256).build_algo()
     try:
-        result = train_until(
-            algo, lambda r: r["env_runners"].get("num_env_steps_sampled_lifetime", 0) > 4000, max_iters=15
-        )
-        sampled = result["env_runners"]["num_env_steps_sampled_lifetime"]
+        # Count 15 iterations from the first that received samples: the runner's start-up takes a few
+        # iterations on an idle machine and more under load, and those iterations carry no runner metrics.
+        sampled, sampling_iters, deadline = 0, 0, time.monotonic() + 180
+        while sampled <= 4000 and sampling_iters < 15 and time.monotonic() < deadline:
+            sampled = algo.train()["env_runners"].get("num_env_steps_sampled_lifetime", sampled)
+            sampling_iters += sampled > 0
         queue = algo.learner_group._learner._learner_thread_in_queue  # the driver's own learner
         assert sampled > 4000, sampled
         assert queue.dropped_steps > 0
