@@ -20,3 +20,24 @@ def ray_local():
     ray.init(num_cpus=4, include_dashboard=False, log_to_driver=False, configure_logging=False)
     yield ray
     ray.shutdown()
+
+
+# The modules that hold the longest tests (learning runs, Tune searches, training subprocesses), run first:
+# pytest-xdist hands tests out in collection order, so a long test collected late can leave one worker
+# running it alone at the end (longest-processing-time-first scheduling). Tests of a module stay together,
+# so module-scoped fixtures are still built once per worker.
+LONG_FIRST = (
+    "tests/algorithms/vtrace_ppo/test_learning.py",
+    "tests/app/test_tune_search.py",
+    "tests/algorithms/vtrace_ppo/test_multi_learner.py",
+    "tests/app/test_train.py",
+    "tests/app/test_ray_job.py",
+    "tests/app/policy/test_export.py",
+    "tests/algorithms/vtrace_ppo/test_vtrace_ppo.py",
+    "tests/app/test_any_env.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    rank = {path: i for i, path in enumerate(LONG_FIRST)}
+    items.sort(key=lambda item: rank.get(item.nodeid.split("::")[0], len(LONG_FIRST)))
