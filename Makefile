@@ -33,15 +33,17 @@ train: system-deps $(STAMP)
 
 # CI calls `make test`: lint, type check, then the whole suite in two pytest-xdist workers (each with its
 # own embedded Ray: the training tests wait on env steps, not on the clock, so the two share the cores).
+# One test handed out at a time (--maxschedchunk 1), in the order tests/conftest.py sorts them (the longest
+# modules first): a worker that finishes takes the next test, so neither is left running a long one alone.
 TEST_WORKERS ?= 2
 test: system-deps $(STAMP)
 	$(PY) -m ruff check .
 	$(PY) -m mypy
-	$(PY) -m pytest -q -n $(TEST_WORKERS) --durations=20
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --maxschedchunk 1 --durations=20
 
 # The suite minus the learning runs (tests marked `slow`): a few minutes on a 2-core machine.
 test-fast: system-deps $(STAMP)
-	$(PY) -m pytest -q -n $(TEST_WORKERS) -m "not slow"
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --maxschedchunk 1 -m "not slow"
 
 lint: $(STAMP)
 	$(PY) -m ruff check . && $(PY) -m ruff format --check .

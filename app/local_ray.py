@@ -10,6 +10,10 @@ a later ``ray start --address`` or ``ray.cluster_utils.Cluster`` in the same pro
 listen on other interfaces, start a cluster (``ray start --head``, ``cluster.yaml``) and set
 ``RAY_ADDRESS``.
 
+The embedded Ray is always a new instance (``address="local"``): with no address ``ray.init`` would join
+the cluster whose address the last ``ray start`` or ``ray.cluster_utils.Cluster`` on the machine left in
+``/tmp/ray/ray_current_cluster``, and refuse the ``num_cpus`` it was given.
+
 The GCS keeps the events of the last ``task_events_max_num_task_in_gcs`` tasks for the dashboard's task
 view; at Ray's default (100,000) a long run's GCS grows by the events of every sample request, weight
 broadcast and metrics call until that many have run (days at IMPALA's call rate). The local Ray keeps
@@ -53,6 +57,7 @@ def start_local_ray(num_cpus: int, **kwargs: Any) -> None:
     system_config = {"task_events_max_num_task_in_gcs": TASK_EVENTS_KEPT, **kwargs.pop("_system_config", {})}
     with _single_machine():
         ray.init(
+            address="local",  # a new instance, even where a `ray start` or Cluster left its address in /tmp/ray
             num_cpus=num_cpus,
             include_dashboard=False,
             _node_ip_address=LOOPBACK,

@@ -177,7 +177,7 @@ def main() -> None:
         except ValueError as err:
             raise SystemExit(f"bench/learning.py: {err}") from None
 
-    ray.init(num_cpus=4, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=4, include_dashboard=False, log_to_driver=False)
     rows = []
     out = RESULTS / "learning.json"
     if out.exists():  # keep earlier runs of other envs/systems/seeds

@@ -276,7 +276,7 @@ def main() -> None:
     import ray
 
     os.environ.setdefault("RAY_DEDUP_LOGS", "0")
-    ray.init(num_cpus=args.num_env_runners + 2, include_dashboard=False, log_to_driver=False)
+    ray.init(address="local", num_cpus=args.num_env_runners + 2, include_dashboard=False, log_to_driver=False)
     redis_proc, redis_url = _redis_server() if "drover-redis" in args.systems else (None, None)
     try:
         for env_name in args.envs:

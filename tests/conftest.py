@@ -17,24 +17,24 @@ def ray_local():
     """A local Ray sized for a 2-core machine (a little over-subscribed: runners mostly wait on envs)."""
     import ray
 
-    ray.init(num_cpus=4, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    ray.init(address="local", num_cpus=4, include_dashboard=False, log_to_driver=False, configure_logging=False)
     yield ray
     ray.shutdown()
 
 
-# The modules that hold the longest tests (learning runs, Tune searches, training subprocesses), run first:
-# pytest-xdist hands tests out in collection order, so a long test collected late can leave one worker
-# running it alone at the end (longest-processing-time-first scheduling). Tests of a module stay together,
-# so module-scoped fixtures are still built once per worker.
+# The modules that hold the longest tests (learning runs, Tune searches, training subprocesses), longest
+# first: the Makefile has pytest-xdist hand out one test at a time in this order, so the long tests start
+# early on both workers and the short ones fill the end (longest-processing-time-first scheduling). A
+# module's tests stay together, so its module-scoped fixtures are built at most once per worker.
 LONG_FIRST = (
     "tests/algorithms/vtrace_ppo/test_learning.py",
-    "tests/app/test_tune_search.py",
-    "tests/algorithms/vtrace_ppo/test_multi_learner.py",
-    "tests/app/test_train.py",
-    "tests/app/test_ray_job.py",
-    "tests/app/policy/test_export.py",
     "tests/algorithms/vtrace_ppo/test_vtrace_ppo.py",
+    "tests/app/test_tune_search.py",
+    "tests/app/test_train.py",
+    "tests/algorithms/vtrace_ppo/test_multi_learner.py",
     "tests/app/test_any_env.py",
+    "tests/app/policy/test_export.py",
+    "tests/app/test_ray_job.py",
 )
 
 
