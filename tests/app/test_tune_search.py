@@ -92,6 +92,17 @@ def _finish(proc: subprocess.Popen, timeout: float) -> str:
             os.killpg(proc.pid, signal.SIGKILL)
 
 
+def _interrupt(proc: subprocess.Popen, grace: float) -> str:
+    """A user's Ctrl-C (SIGINT to the process group), then SIGKILL if Tune is still stopping its trials after
+    ``grace`` seconds: on a loaded machine it waits for a trial actor it was just starting (minutes)."""
+    os.killpg(proc.pid, signal.SIGINT)
+    try:
+        return proc.communicate(timeout=grace)[0]
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        return proc.communicate()[0]
+
+
 @pytest.mark.slow
 def test_search_is_interrupted_then_resumed_and_reports_the_best(tmp_path):
     out = tmp_path / "tune"
@@ -116,8 +127,7 @@ def test_search_is_interrupted_then_resumed_and_reports_the_best(tmp_path):
         if done:
             break
         time.sleep(1)
-    os.killpg(proc.pid, signal.SIGINT)
-    first = _finish(proc, 180)
+    first = _interrupt(proc, 30)
     assert (
         not (out / "best_config.json").exists() or len(json.loads((out / "best_config.json").read_text())["trials"]) < 3
     ), first[-2000:]
