@@ -35,6 +35,7 @@ RESULTS = ROOT / "bench" / "results" / "driving_table.json"
 SENSOR_KEYS = (
     *("lidar", "lidar_beams", "lidar_range"),
     *("camera", "camera_size", "camera_stack", "camera_resolution"),
+    "braking_demand",
     "discrete_controls",
 )
 
@@ -90,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     env_config = {}
     if args.checkpoint:
         first = _experiment(args.checkpoint[0][1])["env_config"]
-        env_config = {k: v for k, v in first.items() if k not in SENSOR_KEYS}
+        env_config = {k: v for k, v in first.items() if k not in (*SENSOR_KEYS, "teacher")}  # a label, not a scenario
     drivers: list[tuple[str, Path | None]] = [("IDM/MOBIL", None), *args.checkpoint]
     reports, seconds, training = {}, {}, {}
     if args.update:

@@ -35,9 +35,10 @@ destination, ``collision`` −1 (terminal), ``road_departure`` −1 on leaving t
 (terminal: into the barrier), ``offroad`` −1 per step off the road, ``safe_distance``
 −max(0, 1 − gap ÷ d_RSS) with gap the bumper-to-bumper distance to the leader on the ego's line (car,
 stalled car or pedestrian within half a lane + 1 m of the ego's centre, also while changing lanes) and
-d_RSS the safe longitudinal distance of RSS (Shalev-Shwartz et al. 2017, Def. 1) on this road's friction
-(``DrivingEnv._rss_distance``), ``side_clearance`` −max(0, 1 − g ÷ 1 m) with g the side-to-side gap to
-the nearest object beside the ego (their lengths overlap along the road; weight 0 by default),
+d_RSS the safe longitudinal distance of RSS (Shalev-Shwartz et al. 2017, Def. 1) on this road's friction,
+the ego braking at ``rss_ego_braking`` of the road's limit (``DrivingEnv._rss_distance``),
+``side_clearance`` −max(0, 1 − g ÷ 1 m) with g the side-to-side gap to the nearest object beside the ego
+(their lengths overlap along the road; weight 0 by default),
 ``headway`` −max(0, 1 − h ÷ 1 s) with h the time headway (gap ÷ own speed, at least 1 m/s; weight 0 by
 default), ``speeding`` −max(0, v ÷ limit − 1),
 ``unsignalled_lane_change`` −1 per lane change without the matching signal (only with
@@ -79,7 +80,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from envs.config import check_choice, check_range, resolve_config
 from envs.driving_road import LANE_WIDTH, Pedestrian, StalledVehicle, StraightNetwork, StraightRoad
-from envs.driving_sensors import camera, lidar
+from envs.driving_sensors import braking_demand, camera, lidar
 from envs.driving_traffic import TrafficVehicle
 
 ENV_NAME = "Driving-v0"
@@ -117,6 +118,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "lidar_beams": 128,  # 2.8° per beam and sector (envs.driving_sensors)
     "lidar_range": 200.0,
     "lidar_crossing_speed": False,
+    "braking_demand": False,
     "camera": False,
     "camera_size": 64,
     "camera_stack": 4,
@@ -126,6 +128,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "max_steering": 0.3,
     "max_acceleration": 3.0,
     "max_braking": 8.0,
+    "rss_ego_braking": 1.0,
     "reward_weights": DEFAULT_REWARD_WEIGHTS,
 }
 
@@ -170,6 +173,9 @@ class DrivingEnv(AbstractEnv):
         check_choice(ENV_NAME, "camera", cfg["camera"], (True, False))
         check_choice(ENV_NAME, "lidar", cfg["lidar"], (True, False))
         check_choice(ENV_NAME, "lidar_crossing_speed", cfg["lidar_crossing_speed"], (True, False))
+        check_choice(ENV_NAME, "braking_demand", cfg["braking_demand"], (True, False))
+        if cfg["braking_demand"] and not cfg["lidar"]:
+            raise ValueError(f"{ENV_NAME}: braking_demand=True needs lidar=True (it is read off the lidar's scan)")
         check_choice(ENV_NAME, "discrete_controls", cfg["discrete_controls"], (True, False))
         check_choice(ENV_NAME, "teacher", cfg["teacher"], (None, "idm"))
         if cfg["teacher"] is not None and cfg["discrete_controls"]:
@@ -179,6 +185,7 @@ class DrivingEnv(AbstractEnv):
         check_range(ENV_NAME, "camera_size", cfg["camera_size"], 8, 512)
         check_range(ENV_NAME, "camera_stack", cfg["camera_stack"], 1, 16)
         check_range(ENV_NAME, "duration_s", cfg["duration_s"], 1.0, 3600.0)
+        check_range(ENV_NAME, "rss_ego_braking", cfg["rss_ego_braking"], 0.05, 1.0)
         self.cfg = cfg
         self.dt = 1.0 / cfg["policy_frequency"]
         hz = cfg["policy_frequency"]
@@ -192,7 +199,7 @@ class DrivingEnv(AbstractEnv):
         if self.observation_space is not None:
             return
         cfg = self.cfg
-        ego_size = EGO_SIZE + int(cfg["discrete_controls"])
+        ego_size = EGO_SIZE + int(cfg["discrete_controls"]) + int(cfg["braking_demand"])
         obs = {"ego": gym.spaces.Box(-5.0, 5.0, (ego_size,), np.float32)}
         if cfg["lidar"]:
             low = [0.0, -1.0, -1.0] if cfg["lidar_crossing_speed"] else [0.0, -1.0]
@@ -429,9 +436,10 @@ class DrivingEnv(AbstractEnv):
         return float("inf") if leader is None else leader[1] / max(float(self.vehicle.speed), 1.0)
 
     def _rss_distance(self) -> tuple[float, float]:
-        """(gap, RSS safe distance) to the leader; (inf, 0) if none. The safe longitudinal
-        distance of RSS (Shalev-Shwartz et al. 2017, Def. 1), both cars braking at this road's b = μ·b_max:
-        ``d = [v ρ + ½ a ρ² + (v + ρ a)² ÷ (2 b) − v_f² ÷ (2 b)]₊``, ρ = ``RSS_RESPONSE_S``, a = μ·a_max."""
+        """(gap, RSS safe distance) to the leader; (inf, 0) if none. The safe longitudinal distance of RSS
+        (Shalev-Shwartz et al. 2017, Def. 1) on this road, the leader braking at β_max = μ·b_max and the ego
+        at β_min = ``rss_ego_braking`` · β_max:
+        ``d = [v ρ + ½ a ρ² + (v + ρ a)² ÷ (2 β_min) − v_f² ÷ (2 β_max)]₊``, ρ = ``RSS_RESPONSE_S``, a = μ·a_max."""
         leader = self._leader()
         if leader is None:
             return float("inf"), 0.0
@@ -440,8 +448,9 @@ class DrivingEnv(AbstractEnv):
         v, v_front = float(self.vehicle.speed), max(float(getattr(front, "speed", 0.0)), 0.0)
         if isinstance(front, Pedestrian):
             v_front = 0.0  # crossing, not moving along the lane
-        a, b = mu * self.cfg["max_acceleration"], mu * self.cfg["max_braking"]
-        d = v * rho + 0.5 * a * rho**2 + ((v + rho * a) ** 2 - v_front**2) / (2.0 * b)
+        a, b_max = mu * self.cfg["max_acceleration"], mu * self.cfg["max_braking"]
+        b_min = self.cfg["rss_ego_braking"] * b_max
+        d = v * rho + 0.5 * a * rho**2 + (v + rho * a) ** 2 / (2.0 * b_min) - v_front**2 / (2.0 * b_max)
         return gap, max(d, 0.0)
 
     def _hit(self) -> str:
@@ -525,7 +534,7 @@ class DrivingEnv(AbstractEnv):
         ]
         if cfg["discrete_controls"]:
             ego_obs.append(self.last_signal)
-        obs = {"ego": np.clip(np.array(ego_obs), -5.0, 5.0).astype(np.float32)}
+        obs: dict[str, np.ndarray] = {}
         if cfg["lidar"]:
             dist, closing, crossing = lidar(
                 ego.position,
@@ -546,6 +555,10 @@ class DrivingEnv(AbstractEnv):
             if cfg["lidar_crossing_speed"]:
                 scaled.append(np.clip(crossing / 50.0, -1.0, 1.0))
             obs["lidar"] = np.stack(scaled, 1).astype(np.float32)
+            if cfg["braking_demand"]:
+                mu_b_max = self.friction * cfg["max_braking"]
+                ego_obs.append(braking_demand(dist, closing, mu_b_max, ego.LENGTH / 2 + 1.0, LANE_WIDTH / 2 - 0.4))
+        obs = {"ego": np.clip(np.array(ego_obs), -5.0, 5.0).astype(np.float32), **obs}  # ego first, as before
         if cfg["camera"]:
             frame = camera(
                 ego.position,

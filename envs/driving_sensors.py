@@ -14,6 +14,12 @@ crossing speed ``(v_obj − v_ego) · n̂``, ``n̂`` = ``d̂`` turned +90° (tow
 across the beam that a range and a closing speed alone show only over several scans (a pedestrian
 walking into the ego's lane, a car drifting toward it).
 
+Braking demand: from one scan, the deceleration needed to stop behind the nearest approaching object in
+the ego's path, as a fraction of the road's limit, ``max_k v_k² ÷ (2 g_k) ÷ (μ b_max)`` over the beams
+ahead whose hit lies within ``half_width`` of the ego's centre line (``|r_k sin θ_k|``), with ``v_k > 0``
+the beam's closing speed and ``g_k = r_k cos θ_k − reach`` the gap along the ego's heading (at least
+0.5 m): 1 means full braking now.
+
 Camera: an ego-centred, world-aligned ``H × W`` raster (``resolution`` m per pixel): off-road 0, road
 surface 0.25, lane lines 0.5, the ego 0.75, other objects 1.0, drawn with PIL.
 """
@@ -97,6 +103,18 @@ def lidar(
     closing[miss] = 0.0
     crossing[miss] = 0.0
     return dist, closing, crossing
+
+
+def braking_demand(dist: np.ndarray, closing: np.ndarray, mu_b_max: float, reach: float, half_width: float) -> float:
+    """The braking demand of one scan (``dist``, ``closing``: ``[B]``, beam 0 straight ahead; see the
+    module docstring), clipped to [0, 5]."""
+    theta = np.arange(len(dist)) * (2 * np.pi / len(dist))
+    ahead = dist * np.cos(theta)
+    in_path = (ahead > 0.0) & (np.abs(dist * np.sin(theta)) < half_width) & (closing > 0.0)
+    if not in_path.any():
+        return 0.0
+    gap = np.maximum(ahead[in_path] - reach, 0.5)
+    return float(np.clip(np.max(closing[in_path] ** 2 / (2.0 * gap)) / mu_b_max, 0.0, 5.0))
 
 
 def _corners(rel: np.ndarray, headings: np.ndarray, lengths: np.ndarray, widths: np.ndarray) -> np.ndarray:

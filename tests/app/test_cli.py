@@ -148,7 +148,7 @@ def test_short_training_run_writes_results(tmp_path):
             "--env",
             "CartPole-v1",
             "--stop-timesteps",
-            "16000",
+            "40000",
             "--output",
             str(out),
             "--checkpoint-every",

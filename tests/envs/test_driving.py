@@ -148,10 +148,11 @@ def test_headway_costs_closing_in_on_the_leader_and_nothing_on_an_empty_lane():
     assert expected < -0.1 and info["reward_terms"]["headway"] == pytest.approx(expected)
 
 
-def rss_distance(v: float, v_front: float, mu: float, env: DrivingEnv) -> float:
-    """RSS's safe longitudinal distance, written out independently of the env's helper."""
+def rss_distance(v: float, v_front: float, mu: float, env: DrivingEnv, ego_braking: float = 1.0) -> float:
+    """RSS's safe longitudinal distance, written out independently of the env's helper: the leader brakes
+    at the road's limit, the ego at ``ego_braking`` of it."""
     rho, a, b = 0.5, mu * env.cfg["max_acceleration"], mu * env.cfg["max_braking"]
-    return max(0.0, v * rho + a * rho**2 / 2 + (v + rho * a) ** 2 / (2 * b) - v_front**2 / (2 * b))
+    return max(0.0, v * rho + a * rho**2 / 2 + (v + rho * a) ** 2 / (2 * ego_braking * b) - v_front**2 / (2 * b))
 
 
 @pytest.mark.parametrize("friction", [0.5, 1.0])
@@ -179,6 +180,25 @@ def test_safe_distance_is_free_behind_a_leader_at_the_same_speed_beyond_the_resp
     env.road.objects.append(leader)
     gap, rss = env._rss_distance()
     assert rss == pytest.approx(need) and gap > rss
+
+
+@pytest.mark.parametrize("v_front", [0.0, 1.0])  # a stalled car; a leader at the ego's speed (× ego.speed)
+def test_rss_ego_braking_lengthens_the_safe_distance_by_the_ego_braking_less_than_the_leader(v_front):
+    by_braking = {
+        f: DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, friction=0.8, rss_ego_braking=f)
+        for f in (1.0, 0.7)
+    }
+    need = {}
+    for f, env in by_braking.items():
+        env.reset(seed=0)
+        ego = env.vehicle
+        leader = StalledVehicle(env.road, ego.position + np.array([120.0, 0.0]), 0.0, v_front * ego.speed)
+        env.road.objects.append(leader)
+        need[f] = env._rss_distance()[1]
+        assert need[f] == pytest.approx(rss_distance(ego.speed, v_front * ego.speed, 0.8, env, f))
+    assert need[0.7] > need[1.0] * (1.4 if v_front else 1.2)
+    with pytest.raises(ValueError, match="rss_ego_braking"):
+        DrivingEnv(rss_ego_braking=0.0)
 
 
 def test_safe_distance_sees_the_leader_of_the_lane_the_ego_is_moving_into():
@@ -296,3 +316,24 @@ def test_lidar_crossing_speed_adds_a_third_entry_per_beam():
         obs, *_ = env.step(env.action_space.sample())
     with pytest.raises(ValueError, match="lidar_crossing_speed"):
         gym.make("Driving-v0", lidar_crossing_speed="yes")
+
+
+def test_braking_demand_is_the_deceleration_to_stop_behind_a_stalled_car_ahead_over_the_roads_limit():
+    env = DrivingEnv(
+        traffic_density=0.0, stalled_vehicles=0, pedestrians=0, friction=0.6, sensor_noise=0.0, braking_demand=True
+    )
+    assert env.observation_space["ego"].shape == (10,)
+    env.reset(seed=0)
+    ego = env.vehicle
+    beside = StalledVehicle(env.road, ego.position + np.array([30.0, 4.0]), 0.0, 0.0)  # the next lane
+    env.road.objects.append(beside)
+    obs, *_ = env.step(np.zeros(3))
+    assert obs["ego"][-1] == 0.0  # nothing in the ego's path
+    env.road.objects.append(StalledVehicle(env.road, ego.position + np.array([60.0, 0.0]), 0.0, 0.0))
+    obs, *_ = env.step(np.zeros(3))
+    gap = env.road.objects[-1].position[0] - ego.position[0] - ego.LENGTH  # both 5 m long
+    need = ego.speed**2 / (2.0 * (gap - 1.0)) / (0.6 * env.cfg["max_braking"])  # the feature keeps 1 m
+    assert 0.5 < need < 2.0 and obs["ego"][-1] == pytest.approx(need, rel=1e-3)
+    assert env.observation_space.contains(obs)
+    with pytest.raises(ValueError, match="braking_demand"):
+        DrivingEnv(braking_demand=True, lidar=False, camera=True)

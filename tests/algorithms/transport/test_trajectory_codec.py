@@ -29,11 +29,11 @@ TINY = {"actor_hiddens": [16], "critic_hiddens": [16]}
 
 
 @pytest.mark.parametrize(
-    "env,overrides",
-    [("CartPole-v1", {}), ("Driving-v0", {"env": {"discrete_controls": True, "duration_s": 3.0}})],
+    "env,preset,overrides",
+    [("CartPole-v1", "default", {}), ("Driving-v0", "discrete-controls", {"env": {"duration_s": 3.0}})],
 )
-def test_sampled_episodes_round_trip(env, overrides):
-    config = Experiment(env=env, overrides={**overrides, "model": TINY}).build_config()
+def test_sampled_episodes_round_trip(env, preset, overrides):
+    config = Experiment(env=env, preset=preset, overrides={**overrides, "model": TINY}).build_config()
     runner = SingleAgentEnvRunner(config=config)
     try:
         runner.sample()

@@ -28,6 +28,7 @@ CASES = {
     "multi_discrete": ("CopyDigits-v0", {}, {}),
 }
 ENV_MODULES = {"multi_discrete": ("tests.envs.toy_envs",)}
+PRESET = {"dict": "discrete-controls"}  # the default Driving preset's teacher needs Box actions
 MODELS = {"dict": {**TINY, "conv_filters": [[4, 4, 2], [8, 3, 1]], "conv_out": 16, "bound_mean": True}}
 
 
@@ -38,7 +39,12 @@ def checkpoints(tmp_path_factory, ray_local) -> dict[str, Path]:
     for case, (env, env_config, training) in CASES.items():
         overrides = {"env": env_config, "model": MODELS.get(case, TINY), "training": training}
         experiment = Experiment(
-            env=env, seed=0, num_envs_per_runner=4, overrides=overrides, env_modules=ENV_MODULES.get(case, ())
+            env=env,
+            preset=PRESET.get(case, "default"),
+            seed=0,
+            num_envs_per_runner=4,
+            overrides=overrides,
+            env_modules=ENV_MODULES.get(case, ()),
         )
         algo = experiment.build_config().build_algo()
         try:
