@@ -66,7 +66,8 @@ def test_spider_return_rises(ray_local):
 # Easy roads (2 lanes, light traffic, no stalled cars or pedestrians, 20 s episodes) with the Driving-v0
 # preset and its safe-distance reward: a random policy's episode return is −228 on average (sd 79, best −59
 # in 60 episodes; it crashes or leaves the road after 90 of 200 steps); the mean return first passed −100
-# (whole episodes driven) after 29k and 26k env steps with seeds 0 and 1, under a minute each on 2 cores.
+# (whole episodes driven) after 29k and 26k env steps with seeds 0 and 1 on the preset before kickstarting,
+# and after 8k and 10k with it (the IDM/MOBIL teacher), under a minute each on 2 cores.
 DRIVING_EASY = {"lanes_count": 2, "traffic_density": 0.3, "stalled_vehicles": 0, "pedestrians": 0, "duration_s": 20.0}
 DRIVING_THRESHOLD, DRIVING_BUDGET = -100.0, 100_000
 
