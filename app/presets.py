@@ -101,12 +101,14 @@ PRESETS["Driving-v0"]["camera"] = copy.deepcopy(PRESETS["Driving-v0"]["default"]
 PRESETS["Driving-v0"]["camera"]["env_config"].update({"camera": True, "lidar": False})
 PRESETS["Driving-v0"]["camera"]["training"]["normalize_observations"] = False
 PRESETS["Driving-v0"]["camera"]["model"] = {"actor_hiddens": [256], "critic_hiddens": [256]}
-# The lidar preset only (the two above were measured without): the braking demand in ``ego`` (the
-# deceleration to stop behind what is in the ego's path, over the road's limit; envs/driving.py) and
-# kickstarting from the IDM/MOBIL driver, λ_KS = 10 to 0.4M env steps, then down to 0.5 at 1M
-# (algorithms/vtrace_ppo/kickstarting.py). docs/benchmarks.md#driving-v0-against-the-reference-driver
-# has the runs that chose them.
-PRESETS["Driving-v0"]["default"]["env_config"].update({"teacher": "idm", "braking_demand": True})
+# The lidar preset only (the two above were measured without): the braking and crossing demands in
+# ``ego`` (the deceleration to stop behind what is in the ego's path, or about to enter it, over the
+# road's limit; envs/driving_sensors.py) and kickstarting from the IDM/MOBIL driver, λ_KS = 10 to 0.4M
+# env steps, then down to 0.5 at 1M (algorithms/vtrace_ppo/kickstarting.py).
+# docs/benchmarks.md#driving-v0-against-the-reference-driver has the runs that chose them.
+PRESETS["Driving-v0"]["default"]["env_config"].update(
+    {"teacher": "idm", "braking_demand": True, "crossing_demand": True}
+)
 PRESETS["Driving-v0"]["default"]["training"]["kickstart_coeff"] = [[0, 10.0], [400_000, 10.0], [1_000_000, 0.5]]
 
 

@@ -39,7 +39,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("runs", nargs="+", metavar="NAME=RUN_DIR")
     parser.add_argument("--out", type=Path, default=OUT)
-    parser.add_argument("--title", default="Driving-v0, drover train --env Driving-v0 --seed 0 (2 cores)")
+    parser.add_argument("--title", default="Driving-v0, drover train --env Driving-v0, one run per line (2 cores)")
     args = parser.parse_args(argv)
     curves: dict[str, list[tuple[int, float]]] = {}
     for item in args.runs:

@@ -35,7 +35,7 @@ RESULTS = ROOT / "bench" / "results" / "driving_table.json"
 SENSOR_KEYS = (
     *("lidar", "lidar_beams", "lidar_range"),
     *("camera", "camera_size", "camera_stack", "camera_resolution"),
-    "braking_demand",
+    *("braking_demand", "crossing_demand"),
     "discrete_controls",
 )
 

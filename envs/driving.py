@@ -19,7 +19,10 @@ Observation (``gymnasium.spaces.Dict``; all float32):
   the heading relative to the road, lateral offset from the lane centre ÷ 2 m, the road friction μ (a
   traction-control estimate: braking distance scales with 1/μ, so a policy blind to it cannot know how far
   ahead to brake), last steering, throttle, brake (∈ [−1, 1] / [0, 1]), and the last turn signal (−1 left,
-  0 none, +1 right).
+  0 none, +1 right); then, read off the lidar's scan, the braking demand (``braking_demand=True``: the
+  deceleration that stops the ego behind the nearest object in its path ÷ the road's limit) and the
+  crossing demand (``crossing_demand=True``: the same for objects about to walk or drift into the path;
+  both in ``envs.driving_sensors``).
 - ``camera`` ``[camera_stack, camera_size, camera_size]`` (only with ``camera=True``): the last
   frames of an ego-centred top-down grayscale raster (``envs.driving_sensors.camera``).
 
@@ -80,7 +83,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from envs.config import check_choice, check_range, resolve_config
 from envs.driving_road import LANE_WIDTH, Pedestrian, StalledVehicle, StraightNetwork, StraightRoad
-from envs.driving_sensors import braking_demand, camera, lidar
+from envs.driving_sensors import braking_demand, camera, crossing_demand, lidar
 from envs.driving_traffic import TrafficVehicle
 
 ENV_NAME = "Driving-v0"
@@ -119,6 +122,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "lidar_range": 200.0,
     "lidar_crossing_speed": False,
     "braking_demand": False,
+    "crossing_demand": False,
     "camera": False,
     "camera_size": 64,
     "camera_stack": 4,
@@ -173,9 +177,10 @@ class DrivingEnv(AbstractEnv):
         check_choice(ENV_NAME, "camera", cfg["camera"], (True, False))
         check_choice(ENV_NAME, "lidar", cfg["lidar"], (True, False))
         check_choice(ENV_NAME, "lidar_crossing_speed", cfg["lidar_crossing_speed"], (True, False))
-        check_choice(ENV_NAME, "braking_demand", cfg["braking_demand"], (True, False))
-        if cfg["braking_demand"] and not cfg["lidar"]:
-            raise ValueError(f"{ENV_NAME}: braking_demand=True needs lidar=True (it is read off the lidar's scan)")
+        for key in ("braking_demand", "crossing_demand"):
+            check_choice(ENV_NAME, key, cfg[key], (True, False))
+            if cfg[key] and not cfg["lidar"]:
+                raise ValueError(f"{ENV_NAME}: {key}=True needs lidar=True (it is read off the lidar's scan)")
         check_choice(ENV_NAME, "discrete_controls", cfg["discrete_controls"], (True, False))
         check_choice(ENV_NAME, "teacher", cfg["teacher"], (None, "idm"))
         if cfg["teacher"] is not None and cfg["discrete_controls"]:
@@ -199,7 +204,7 @@ class DrivingEnv(AbstractEnv):
         if self.observation_space is not None:
             return
         cfg = self.cfg
-        ego_size = EGO_SIZE + int(cfg["discrete_controls"]) + int(cfg["braking_demand"])
+        ego_size = EGO_SIZE + int(cfg["discrete_controls"]) + int(cfg["braking_demand"]) + int(cfg["crossing_demand"])
         obs = {"ego": gym.spaces.Box(-5.0, 5.0, (ego_size,), np.float32)}
         if cfg["lidar"]:
             low = [0.0, -1.0, -1.0] if cfg["lidar_crossing_speed"] else [0.0, -1.0]
@@ -555,9 +560,11 @@ class DrivingEnv(AbstractEnv):
             if cfg["lidar_crossing_speed"]:
                 scaled.append(np.clip(crossing / 50.0, -1.0, 1.0))
             obs["lidar"] = np.stack(scaled, 1).astype(np.float32)
+            mu_b_max, reach, half_width = self.friction * cfg["max_braking"], ego.LENGTH / 2 + 1.0, LANE_WIDTH / 2 - 0.4
             if cfg["braking_demand"]:
-                mu_b_max = self.friction * cfg["max_braking"]
-                ego_obs.append(braking_demand(dist, closing, mu_b_max, ego.LENGTH / 2 + 1.0, LANE_WIDTH / 2 - 0.4))
+                ego_obs.append(braking_demand(dist, closing, mu_b_max, reach, half_width))
+            if cfg["crossing_demand"]:
+                ego_obs.append(crossing_demand(dist, closing, crossing, mu_b_max, reach, half_width))
         obs = {"ego": np.clip(np.array(ego_obs), -5.0, 5.0).astype(np.float32), **obs}  # ego first, as before
         if cfg["camera"]:
             frame = camera(

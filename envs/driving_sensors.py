@@ -20,6 +20,15 @@ ahead whose hit lies within ``half_width`` of the ego's centre line (``|r_k sin 
 the beam's closing speed and ``g_k = r_k cos θ_k − reach`` the gap along the ego's heading (at least
 0.5 m): 1 means full braking now.
 
+Crossing demand: the same deceleration for the objects about to enter that path from the side (a
+pedestrian walking into the lane, a car drifting into it), from one scan's ranges, closing and crossing
+speeds. A beam's object sits at ``p = r_k d̂_k`` and moves at ``u = −v_k d̂_k + c_k n̂_k`` relative to the
+ego (``c_k``: the crossing speed); one outside the path (``|p_y| ≥ half_width``) moving toward its centre
+line at ``u_in = −sign(p_y) u_y > 0.2 m/s`` is in the path between ``t_in = (|p_y| − half_width) ÷ u_in``
+and ``t_out = (|p_y| + half_width) ÷ u_in``. The ego reaches it at ``t_reach = g ÷ (−u_x)``, with ``g =
+p_x − reach`` (at least 0.5 m); when ``[t_in, t_out]`` overlaps ``t_reach ± margin_s`` the demand is
+``u_x² ÷ (2 g) ÷ (μ b_max)``, the largest over such beams.
+
 Camera: an ego-centred, world-aligned ``H × W`` raster (``resolution`` m per pixel): off-road 0, road
 surface 0.25, lane lines 0.5, the ego 0.75, other objects 1.0, drawn with PIL.
 """
@@ -115,6 +124,35 @@ def braking_demand(dist: np.ndarray, closing: np.ndarray, mu_b_max: float, reach
         return 0.0
     gap = np.maximum(ahead[in_path] - reach, 0.5)
     return float(np.clip(np.max(closing[in_path] ** 2 / (2.0 * gap)) / mu_b_max, 0.0, 5.0))
+
+
+def crossing_demand(
+    dist: np.ndarray,
+    closing: np.ndarray,
+    crossing: np.ndarray,
+    mu_b_max: float,
+    reach: float,
+    half_width: float,
+    margin_s: float = 1.0,
+) -> float:
+    """The crossing demand of one scan (``dist``, ``closing``, ``crossing``: ``[B]``, beam 0 straight
+    ahead; see the module docstring), clipped to [0, 5]."""
+    theta = np.arange(len(dist)) * (2 * np.pi / len(dist))
+    cos, sin = np.cos(theta), np.sin(theta)
+    px, py = dist * cos, dist * sin
+    ux = -closing * cos - crossing * sin  # u = −v d̂ + c n̂, n̂ = (−sin θ, cos θ)
+    uy = -closing * sin + crossing * cos
+    u_in = -np.sign(py) * uy
+    gap = np.maximum(px - reach, 0.5)
+    candidate = (px > 0.0) & (np.abs(py) >= half_width) & (u_in > 0.2) & (ux < 0.0)
+    if not candidate.any():
+        return 0.0
+    u_in, gap, ux, side = u_in[candidate], gap[candidate], ux[candidate], np.abs(py[candidate])
+    t_in, t_out, t_reach = (side - half_width) / u_in, (side + half_width) / u_in, gap / -ux
+    conflict = (t_in <= t_reach + margin_s) & (t_out >= t_reach - margin_s)
+    if not conflict.any():
+        return 0.0
+    return float(np.clip(np.max(ux[conflict] ** 2 / (2.0 * gap[conflict])) / mu_b_max, 0.0, 5.0))
 
 
 def _corners(rel: np.ndarray, headings: np.ndarray, lengths: np.ndarray, widths: np.ndarray) -> np.ndarray:

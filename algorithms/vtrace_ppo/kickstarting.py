@@ -13,13 +13,22 @@ learner adds, for a Box action and a Gaussian policy with mean ``m_θ``:
 with ``ā_T`` the teacher's action in the module's units (``normalize_actions``: ``2 (a − low) ÷ (high −
 low) − 1``) clipped to ``[−1 − MARGIN, 1 + MARGIN]``: an unclipped label past a bound (a brake command
 while accelerating) pulls the mean past it, so the clipped action is the teacher's. The regression
-moves the mean only (a deterministic teacher has no σ to match); σ is left to the RL loss. Steps with
+moves the mean only (a deterministic teacher has no σ to match); σ is left to the RL loss.
+
+With ``kickstart_shortfall_weights`` κ (one per action dimension) an error where the student's mean falls
+short of the label weighs κ_i, one above it 1:
+
+    L_KS = λ_KS(t) · E_t[ Σ_i κ_i(t) (m_θ,i(s_t) − ā_T,i(s_t))² ],  κ_i(t) = κ_i if m_θ,i < ā_T,i else 1
+
+so that the costly side of a miss can cost more (Driving-v0: braking less than the teacher toward a
+stalled car is a crash, braking more a little lost progress). Steps with
 weight 0 in the RL loss (IMPALA's appended bootstrap step, stale steps) and steps without a label (an
 episode's final observation) add nothing.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -80,10 +89,25 @@ class AddTeacherActions(ConnectorV2):
         return batch
 
 
-def kickstart_loss(mean: torch.Tensor, labels: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-    """``Σ_t w_t ‖m_t − ā_t‖² ÷ Σ_t w_t`` over the steps that have a label (``mean``, ``labels``: ``[..., d]``;
-    ``weights``: ``[...]``)."""
+def kickstart_loss(
+    mean: torch.Tensor,
+    labels: torch.Tensor,
+    weights: torch.Tensor,
+    shortfall_weights: Sequence[float] | None = None,
+) -> torch.Tensor:
+    """``Σ_t w_t Σ_i κ_i(t) (m_t,i − ā_t,i)² ÷ Σ_t w_t`` over the steps that have a label (``mean``,
+    ``labels``: ``[..., d]``; ``weights``: ``[...]``; ``shortfall_weights``: the ``d`` κ_i of the module
+    docstring, None: all 1)."""
     has = torch.isfinite(labels).all(-1)
     w = weights * has.to(weights.dtype)
-    sq = ((mean - torch.nan_to_num(labels)) ** 2).sum(-1)
-    return (sq * w).sum() / w.sum().clamp(min=1.0)
+    error = mean - torch.nan_to_num(labels)
+    sq = error**2
+    if shortfall_weights is not None:
+        if len(shortfall_weights) != mean.shape[-1]:
+            raise ValueError(
+                f"kickstart_shortfall_weights = {list(shortfall_weights)}; allowed values: {mean.shape[-1]} "
+                "numbers >= 0, one per action dimension"
+            )
+        kappa = torch.as_tensor(shortfall_weights, dtype=mean.dtype, device=mean.device)
+        sq = sq * torch.where(error < 0, kappa, torch.ones_like(kappa))
+    return (sq.sum(-1) * w).sum() / w.sum().clamp(min=1.0)

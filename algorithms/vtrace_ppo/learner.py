@@ -281,7 +281,7 @@ class VTracePPOTorchLearner(IMPALALearnerInternals, IMPALATorchLearner):
         if TEACHER_ACTIONS in batch:  # L_KS (algorithms.vtrace_ppo.kickstarting)
             mean = fwd_out[Columns.ACTION_DIST_INPUTS][..., : batch[TEACHER_ACTIONS].shape[-1]]
             flat_weights = weights if config.shuffle_batch_per_epoch else weights.transpose(0, 1).reshape(-1)
-            ks_loss = kickstart_loss(mean, batch[TEACHER_ACTIONS], flat_weights)
+            ks_loss = kickstart_loss(mean, batch[TEACHER_ACTIONS], flat_weights, config.kickstart_shortfall_weights)
             ks_coeff = self._kickstart_coeff(module_id).get_current_value()
             total = total + ks_coeff * ks_loss
             kickstart = {"kickstart_loss": ks_loss, "kickstart_coeff": ks_coeff}

@@ -82,6 +82,10 @@ def or_schedule(allowed: Allowed) -> Allowed:
 
 BOOL = Allowed("True, False", lambda v: isinstance(v, bool))
 POSITIVE = Allowed("None or a float > 0", lambda v: v is None or (_real(v) and v > 0))
+WEIGHTS = Allowed(
+    "None or a list of numbers >= 0",
+    lambda v: v is None or (isinstance(v, (list, tuple)) and len(v) > 0 and all(_real(x) and x >= 0 for x in v)),
+)
 TEXT = Allowed("a non-empty string", lambda v: isinstance(v, str) and bool(v))
 QUEUE = Allowed("'ray' or redis[s]://HOST:PORT/DB", lambda v: isinstance(v, str))
 
@@ -137,6 +141,13 @@ SETTINGS: tuple[Setting, ...] = (
         or_schedule(number(0.0, 1e6)),
         "λ_KS, weight of the kickstarting loss `‖m_θ(s) − a_T(s)‖²` toward the teacher's actions in "
         "`info['teacher_action']` (Schmitt et al. 2018; `algorithms.vtrace_ppo.kickstarting`); 0: off",
+    ),
+    Setting(
+        "kickstart_shortfall_weights",
+        None,
+        WEIGHTS,
+        "κ, one per action dimension: an error where the policy's mean falls short of the teacher's action "
+        "weighs κ_i in the kickstarting loss, one above it 1 (`algorithms.vtrace_ppo.kickstarting`); None: all 1",
     ),
     Setting("normalize_advantages", True, BOOL, "standardise `A^pg` per (mini)batch"),
     Setting("normalize_values", True, BOOL, "PopArt value-target normalisation"),

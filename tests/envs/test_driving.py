@@ -11,6 +11,7 @@ from gymnasium.utils.env_checker import check_env
 
 import envs  # noqa: F401  (registers the envs)
 from envs.driving import DEFAULT_REWARD_WEIGHTS, DrivingEnv, Pedestrian, StalledVehicle
+from envs.driving_road import LANE_WIDTH
 
 
 @pytest.mark.parametrize("config", [{}, {"camera": True, "discrete_controls": True}])
@@ -337,3 +338,23 @@ def test_braking_demand_is_the_deceleration_to_stop_behind_a_stalled_car_ahead_o
     assert env.observation_space.contains(obs)
     with pytest.raises(ValueError, match="braking_demand"):
         DrivingEnv(braking_demand=True, lidar=False, camera=True)
+
+
+def test_crossing_demand_in_ego_sees_a_pedestrian_walking_toward_the_lane():
+    env = DrivingEnv(
+        traffic_density=0.0, stalled_vehicles=0, pedestrians=0, friction=0.6, sensor_noise=0.0, crossing_demand=True
+    )
+    assert env.observation_space["ego"].shape == (10,)
+    env.reset(seed=0)
+    ego = env.vehicle
+    side = 4.0 if ego.position[1] < LANE_WIDTH else -4.0
+    toward = -np.pi / 2 if side > 0 else np.pi / 2
+    walker = Pedestrian(env.road, ego.position + np.array([ego.speed * 1.5, side]), toward, 1.4)
+    env.road.objects.append(walker)
+    obs, *_ = env.step(np.zeros(3))
+    assert obs["ego"][-1] > 0.2 and env.observation_space.contains(obs)
+    walker.heading = -toward  # walking away from the lane
+    obs, *_ = env.step(np.zeros(3))
+    assert obs["ego"][-1] == 0.0
+    with pytest.raises(ValueError, match="crossing_demand"):
+        DrivingEnv(crossing_demand=True, lidar=False, camera=True)

@@ -1,11 +1,12 @@
-"""The Driving-v0 lidar: beams cast against oriented boxes, and each beam's sector catching what the beams miss."""
+"""The Driving-v0 lidar: beams cast against oriented boxes, each beam's sector catching what the beams miss,
+and the braking and crossing demands read off a scan."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from envs.driving_sensors import lidar
+from envs.driving_sensors import braking_demand, crossing_demand, lidar
 
 BEAMS, RANGE = 128, 200.0
 FAR_EDGES = (-1000.0, 1000.0)  # road edges out of range: only the objects are seen
@@ -91,3 +92,30 @@ def test_an_object_crossing_a_beam_reports_its_speed_across_it(lateral):
     assert crossing[3] == pytest.approx(lateral * to_centre[0] + 20.0 * to_centre[1], rel=1e-6)
     misses = dist >= RANGE
     assert misses.any() and not crossing[misses].any()
+
+
+def _one_beam_scan(k: int, r: float, u: np.ndarray, beams: int = BEAMS) -> tuple[np.ndarray, ...]:
+    """A scan with one object on beam ``k`` at range ``r`` moving at ``u`` (ego frame) relative to the ego."""
+    theta = 2 * np.pi * k / beams
+    d, n = np.array([np.cos(theta), np.sin(theta)]), np.array([-np.sin(theta), np.cos(theta)])
+    dist, closing, crossing = np.full(beams, 200.0), np.zeros(beams), np.zeros(beams)
+    dist[k], closing[k], crossing[k] = r, -u @ d, u @ n
+    return dist, closing, crossing
+
+
+def test_crossing_demand_is_the_deceleration_to_stop_before_an_object_walking_into_the_path():
+    mu_b_max, reach, half_width = 0.6 * 8.0, 3.5, 1.6
+    theta = 2 * np.pi * 2 / BEAMS
+    px, py = 40 * np.cos(theta), 40 * np.sin(theta)  # 39.8 m ahead, 3.9 m to the left
+    walking_in = _one_beam_scan(2, 40.0, np.array([-20.0, -1.4]))  # ego at 20 m/s, pedestrian at 1.4 m/s
+    # in the path from (py − 1.6) / 1.4 = 1.7 s to 3.9 s; the ego gets there at (px − 3.5) / 20 = 1.8 s
+    need = 20.0**2 / (2 * (px - reach)) / mu_b_max
+    assert crossing_demand(*walking_in, mu_b_max, reach, half_width) == pytest.approx(need, rel=1e-9)
+    assert braking_demand(walking_in[0], walking_in[1], mu_b_max, reach, half_width) == 0.0  # not in the path yet
+    walking_away = _one_beam_scan(2, 40.0, np.array([-20.0, 1.4]))
+    standing = _one_beam_scan(2, 40.0, np.array([-20.0, 0.0]))  # a stalled car in the next lane
+    too_far = _one_beam_scan(10, 40.0, np.array([-20.0, -1.4]))  # 18.8 m aside: in the path after 12 s
+    late = _one_beam_scan(2, 40.0, np.array([-5.0, -1.4]))  # the ego at 5 m/s: it has crossed before the ego comes
+    for other in (walking_away, standing, too_far, late):
+        assert crossing_demand(*other, mu_b_max, reach, half_width) == 0.0
+    assert py > half_width

@@ -38,6 +38,17 @@ def test_the_loss_weighs_labelled_steps_only():
     assert float(kickstart_loss(mean, labels, torch.tensor([0.0, 1.0, 1.0]))) == pytest.approx(4.0)
 
 
+def test_shortfall_weights_weigh_a_mean_below_the_label_per_dimension():
+    mean = torch.tensor([[0.0, 0.0], [2.0, 2.0]])
+    labels = torch.tensor([[1.0, 1.0], [1.0, 1.0]])  # step 0 falls short in both dimensions, step 1 overshoots
+    weights = torch.tensor([1.0, 1.0])
+    assert float(kickstart_loss(mean, labels, weights)) == pytest.approx(2.0)
+    loss = kickstart_loss(mean, labels, weights, shortfall_weights=[1.0, 4.0])
+    assert float(loss) == pytest.approx(((1.0 + 4.0) + (1.0 + 1.0)) / 2)
+    with pytest.raises(ValueError, match="kickstart_shortfall_weights = \\[1.0\\]; allowed values: 2 numbers"):
+        kickstart_loss(mean, labels, weights, shortfall_weights=[1.0])
+
+
 def _episode(n: int, labelled: bool, seed: int = 0) -> SingleAgentEpisode:
     rng = np.random.default_rng(seed)
     obs_space = gym.spaces.Box(-10.0, 10.0, (4,), np.float32)

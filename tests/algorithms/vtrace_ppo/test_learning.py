@@ -67,7 +67,8 @@ def test_spider_return_rises(ray_local):
 # preset and its safe-distance reward: a random policy's episode return is −228 on average (sd 79, best −59
 # in 60 episodes; it crashes or leaves the road after 90 of 200 steps); the mean return first passed −100
 # (whole episodes driven) after 29k and 26k env steps with seeds 0 and 1 on the preset before kickstarting,
-# and after 8k and 10k with it (the IDM/MOBIL teacher), under a minute each on 2 cores.
+# and after 10k and 14k on the preset now (the IDM/MOBIL teacher, the braking and crossing demands),
+# under a minute each on 2 cores.
 DRIVING_EASY = {"lanes_count": 2, "traffic_density": 0.3, "stalled_vehicles": 0, "pedestrians": 0, "duration_s": 20.0}
 DRIVING_THRESHOLD, DRIVING_BUDGET = -100.0, 100_000
 
