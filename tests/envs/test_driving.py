@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -319,13 +320,16 @@ def test_lidar_crossing_speed_adds_a_third_entry_per_beam():
         gym.make("Driving-v0", lidar_crossing_speed="yes")
 
 
-def test_braking_demand_is_the_deceleration_to_stop_behind_a_stalled_car_ahead_over_the_roads_limit():
-    env = DrivingEnv(
-        traffic_density=0.0, stalled_vehicles=0, pedestrians=0, friction=0.6, sensor_noise=0.0, braking_demand=True
-    )
+def _empty_road(**demand: bool) -> tuple[DrivingEnv, Any]:
+    """An empty road at μ = 0.6 without sensor noise, ``ego`` with one demand entry; (env, ego) after a reset."""
+    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, friction=0.6, sensor_noise=0.0, **demand)
     assert env.observation_space["ego"].shape == (10,)
     env.reset(seed=0)
-    ego = env.vehicle
+    return env, env.vehicle
+
+
+def test_braking_demand_is_the_deceleration_to_stop_behind_a_stalled_car_ahead_over_the_roads_limit():
+    env, ego = _empty_road(braking_demand=True)
     beside = StalledVehicle(env.road, ego.position + np.array([30.0, 4.0]), 0.0, 0.0)  # the next lane
     env.road.objects.append(beside)
     obs, *_ = env.step(np.zeros(3))
@@ -341,12 +345,7 @@ def test_braking_demand_is_the_deceleration_to_stop_behind_a_stalled_car_ahead_o
 
 
 def test_crossing_demand_in_ego_sees_a_pedestrian_walking_toward_the_lane():
-    env = DrivingEnv(
-        traffic_density=0.0, stalled_vehicles=0, pedestrians=0, friction=0.6, sensor_noise=0.0, crossing_demand=True
-    )
-    assert env.observation_space["ego"].shape == (10,)
-    env.reset(seed=0)
-    ego = env.vehicle
+    env, ego = _empty_road(crossing_demand=True)
     side = 4.0 if ego.position[1] < LANE_WIDTH else -4.0
     toward = -np.pi / 2 if side > 0 else np.pi / 2
     walker = Pedestrian(env.road, ego.position + np.array([ego.speed * 1.5, side]), toward, 1.4)
