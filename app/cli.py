@@ -47,6 +47,7 @@ EXPORT_EXAMPLES = """examples:
   drover export --checkpoint runs/spider/checkpoints/final --out runs/spider/policy.onnx
   drover export --checkpoint runs/spider/checkpoints/final --format torchscript --out runs/spider/policy.pt
   drover export --checkpoint runs/spider/checkpoints/final --stochastic --out runs/spider/policy-sampling.onnx
+  drover export --checkpoint runs/driving/checkpoints/final --set env.emergency_braking=0.7 --out runs/driving/p.onnx
 """
 
 SERVE_EXAMPLES = """examples:
@@ -252,6 +253,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="sample actions from a noise input (for an external actor); default: deterministic",
     )
+    x.add_argument(
+        "--set",
+        nargs="+",
+        action="extend",
+        default=[],
+        metavar="env.KEY=VALUE",
+        help="env settings shipped with the policy, on top of its training's (not its spaces)",
+    )
 
     v = sub.add_parser("serve", help="serve a policy over HTTP (Ray Serve)", epilog=SERVE_EXAMPLES, formatter_class=raw)
     v.add_argument("--checkpoint", type=Path, required=True, help="checkpoint directory or exported FILE.onnx")
@@ -272,12 +281,12 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def _env_overrides(items: list[str]) -> dict:
-    """``--set env.KEY=VALUE ...`` of ``drover evaluate``: the env's settings only."""
+def _env_overrides(items: list[str], command: str = "evaluate") -> dict:
+    """``--set env.KEY=VALUE ...`` of ``drover evaluate`` or ``export``: the env's settings only."""
     overrides = parse_overrides(items)
     other = sorted(set(overrides) - {"env"})
     if other:
-        raise UsageError(f"--set: section {other[0]!r} does not apply to evaluate; allowed: env.KEY=VALUE")
+        raise UsageError(f"--set: section {other[0]!r} does not apply to {command}; allowed: env.KEY=VALUE")
     return overrides.get("env", {})
 
 
@@ -378,7 +387,8 @@ def main(argv: list[str] | None = None) -> int:
             from app.policy.export import check_checkpoint, export_policy, sidecar_path
 
             check_checkpoint(args.checkpoint)
-            spec = export_policy(args.checkpoint, args.format, args.out, deterministic=not args.stochastic)
+            overrides = _env_overrides(args.set, "export")
+            spec = export_policy(args.checkpoint, args.format, args.out, not args.stochastic, overrides)
             print(f"exported {spec['env']} policy: {args.out} (sidecar {sidecar_path(args.out)})")
         elif args.command == "serve":
             from app.policy.export import check_checkpoint

@@ -6,7 +6,8 @@ Per episode (from the env's ``info`` dicts; the scenario from the reset ``info``
 - ``speed_fraction``: the mean over steps of speed ÷ the scenario's speed limit;
 - ``lane_changes``, ``unsignalled_lane_changes`` (counted by the env only with ``discrete_controls``, whose
   action has a turn signal) and ``speeding_onsets`` (steps where the ego starts exceeding the limit);
-- ``jerk_rms``: √(mean over steps of ȧ²), ȧ the change of the commanded acceleration per second (m/s³).
+- ``jerk_rms``: √(mean over steps of ȧ²), ȧ the change of the commanded acceleration per second (m/s³);
+- ``emergency_brakings``: steps where the env's emergency brake (``emergency_braking``) starts to act.
 
 Aggregates: rates over episodes (collision, off-road), counts per km and per 100 km over the distance
 driven, means over episodes, ``collisions_by_hit`` (count per ``hit``); ``by_scenario`` the same for each
@@ -41,6 +42,7 @@ TABLE_COLUMNS = (
     ("unsignalled_lane_changes_per_km", "unsignalled / km", "{:.2f}"),
     ("speeding_onsets_per_km", "speeding onsets / km", "{:.2f}"),
     ("jerk_rms_mean", "jerk RMS (m/s³)", "{:.1f}"),
+    ("emergency_brakings_per_km", "emergency brakings / km", "{:.2f}"),
 )
 
 
@@ -51,9 +53,9 @@ class DrivingEpisode:
         self.scenario = scenario
         self.steps = 0
         self.speed_sum = self.fraction_sum = self.jerk_sq_sum = 0.0
-        self.unsignalled = self.speeding_onsets = self.lane_changes = 0
+        self.unsignalled = self.speeding_onsets = self.lane_changes = self.emergency_brakings = 0
         self.lane: int | None = None
-        self.was_speeding = self.crashed = self.offroad = False
+        self.was_speeding = self.was_braking = self.crashed = self.offroad = False
         self.distance = 0.0
         self.hit: str | None = None
 
@@ -66,6 +68,9 @@ class DrivingEpisode:
         speeding = bool(info.get("speeding", False))
         self.speeding_onsets += int(speeding and not self.was_speeding)
         self.was_speeding = speeding
+        braking = bool(info.get("emergency_braking", False))
+        self.emergency_brakings += int(braking and not self.was_braking)
+        self.was_braking = braking
         self.unsignalled += int(bool(info.get("unsignalled_lane_change", False)))
         lane = info.get("lane")
         self.lane_changes += int(self.lane is not None and lane != self.lane)
@@ -90,6 +95,7 @@ class DrivingEpisode:
             "speeding_onsets": self.speeding_onsets,
             "violations": self.unsignalled + self.speeding_onsets,
             "jerk_rms": math.sqrt(self.jerk_sq_sum / n),
+            "emergency_brakings": self.emergency_brakings,
             "scenario_kinds": kinds or [CLEAR],
         }
 
@@ -117,6 +123,7 @@ def figures(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         "speeding_onsets_per_km": _per_km(sum(e["speeding_onsets"] for e in episodes), km),
         "violations_per_km": _per_km(sum(e["violations"] for e in episodes), km),
         "jerk_rms_mean": float(np.mean([e["jerk_rms"] for e in episodes])),
+        "emergency_brakings_per_km": _per_km(sum(e.get("emergency_brakings", 0) for e in episodes), km),
         "collisions_by_hit": dict(Counter(e["hit"] for e in episodes if e["crashed"] and e.get("hit")).most_common()),
     }
 

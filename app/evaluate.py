@@ -15,7 +15,7 @@ default evaluation scenarios are held out from training.
 Per-env figures:
 - every env: return and episode length (mean and std);
 - Spider-v0: forward speed (x displacement ÷ episode time, m/s) and falls (terminated episodes);
-- Driving-v0: collisions, speed ÷ limit, off-road, rule violations and jerk, overall and by scenario
+- Driving-v0: collisions, speed ÷ limit, off-road, rule violations, jerk and emergency brakings, overall and by scenario
   kind (``app.driving_figures``), also as a markdown table beside the JSON report.
 """
 

@@ -8,7 +8,8 @@ same seeds (``--seed`` … ``--seed + episodes − 1``; 1,000,000 by default: ne
 same initial scenarios. A DIR is a checkpoint written by ``drover train`` or a model directory
 (``DIR/policy.onnx`` and its sidecar, as ``models/`` ships), acting deterministically either way; each
 keeps its own sensor and action settings (:data:`SENSOR_KEYS`: policies trained on different sensors can
-share the table). Writes
+share the table) and its own :data:`OWN_KEYS` (what it was trained with that sets no scenario: the
+teacher, the reward weights, and the emergency brake, a part of its car). Writes
 ``bench/results/driving_table.json`` (the reports, per-episode figures left out) and prints the markdown
 table that ``bench/report.py`` puts in ``docs/benchmarks.md``. ``--update`` re-runs only the drivers named
 (and IDM/MOBIL) and keeps the others' rows from ``--out``.
@@ -38,6 +39,7 @@ SENSOR_KEYS = (
     *("braking_demand", "crossing_demand"),
     "discrete_controls",
 )
+OWN_KEYS = ("teacher", "teacher_time_headway", "reward_weights", "emergency_braking")
 
 
 def _named(text: str) -> tuple[str, Path]:
@@ -91,7 +93,7 @@ def main(argv: list[str] | None = None) -> int:
     env_config = {}
     if args.checkpoint:
         first = _experiment(args.checkpoint[0][1])["env_config"]
-        env_config = {k: v for k, v in first.items() if k not in (*SENSOR_KEYS, "teacher")}  # a label, not a scenario
+        env_config = {k: v for k, v in first.items() if k not in (*SENSOR_KEYS, *OWN_KEYS)}
     drivers: list[tuple[str, Path | None]] = [("IDM/MOBIL", None), *args.checkpoint]
     reports, seconds, training = {}, {}, {}
     if args.update:

@@ -32,6 +32,15 @@ lateral acceleration below μg); acceleration = μ (throttle · max_acceleration
 never below standstill. With ``discrete_controls=True`` the action is ``Dict(controls=Box(3),
 turn_signal=Discrete(3))`` with turn_signal 0 = left, 1 = none, 2 = right (+y is right).
 
+Emergency brake (``emergency_braking=θ``, off by default; needs the lidar), as a car's AEB acts under its
+driver: when the larger of the last scan's braking and crossing demands (the ones in ``ego``, computed
+either way) is at least θ, the throttle is cut and the brake is at least min(demand, 1), which stops the
+ego 1 m short of the object. Below ``HOLD_SPEED`` it also brakes fully while an object in the path is
+within that metre and not drawing away (``envs.driving_sensors.held``): a creeping ego's demand stays
+low however close it gets. ``info["emergency_braking"]`` marks the steps where it overrides the driver
+(cuts a throttle or raises a brake), as the ``emergency_braking`` reward term does; ``ego`` shows the
+controls applied.
+
 Reward: ``Σ_k w_k · term_k`` over ``reward_weights``, each weighted term in ``info["reward_terms"]``:
 ``progress`` Δx ÷ (speed limit · dt) (≈ 1 per step at the limit), ``arrival`` 1 on reaching the
 destination, ``collision`` −1 (terminal), ``road_departure`` −1 on leaving the road by more than 2 m
@@ -45,7 +54,8 @@ the ego braking at ``rss_ego_braking`` of the road's limit (``DrivingEnv._rss_di
 ``headway`` −max(0, 1 − h ÷ 1 s) with h the time headway (gap ÷ own speed, at least 1 m/s; weight 0 by
 default), ``speeding`` −max(0, v ÷ limit − 1),
 ``unsignalled_lane_change`` −1 per lane change without the matching signal (only with
-``discrete_controls``), and the unstable-manoeuvre costs ``jerk`` −(ȧ ÷ 10 m/s³)²,
+``discrete_controls``), ``emergency_braking`` −1 per step the emergency brake overrides the driver
+(weight 0 by default), and the unstable-manoeuvre costs ``jerk`` −(ȧ ÷ 10 m/s³)²,
 ``steering_rate`` −(δ̇ ÷ 0.5 rad/s)², ``lateral_accel`` −(a_lat ÷ g)².
 
 Weights: a crash (collision or road departure) costs 200, of the order of a whole episode's progress
@@ -64,7 +74,8 @@ step, less than a car length, so collisions do not tunnel. Collisions are checke
 Teacher (``teacher="idm"``, off by default): every reset and non-final step's info also holds
 ``info["teacher_action"]``, what the IDM/MOBIL reference driver without memory
 (``envs.driving_reference``, ``stateless=True``; privileged: it reads the simulator's state) would do in
-the new state, throttle and brake unclipped; the policy's observation is unchanged. VTracePPO's
+the new state, throttle and brake unclipped, with IDM's time headway T at ``teacher_time_headway``
+(IDM's 1.5 s by default); the policy's observation is unchanged. VTracePPO's
 ``kickstart_coeff`` trains on it (``algorithms.vtrace_ppo.kickstarting``).
 
 Termination: collision, leaving the road by more than 2 m, or arrival; truncation at ``duration_s``.
@@ -83,7 +94,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from envs.config import check_choice, check_range, resolve_config
 from envs.driving_road import LANE_WIDTH, Pedestrian, StalledVehicle, StraightNetwork, StraightRoad
-from envs.driving_sensors import braking_demand, camera, crossing_demand, lidar
+from envs.driving_sensors import braking_demand, camera, crossing_demand, held, lidar
 from envs.driving_traffic import TrafficVehicle
 
 ENV_NAME = "Driving-v0"
@@ -100,6 +111,7 @@ DEFAULT_REWARD_WEIGHTS: dict[str, float] = {
     "side_clearance": 0.0,
     "speeding": 2.0,  # > progress's 1.0: above the limit each m/s costs more than it earns
     "unsignalled_lane_change": 0.5,
+    "emergency_braking": 0.0,
     "jerk": 0.02,
     "steering_rate": 0.05,
     "lateral_accel": 0.1,
@@ -123,12 +135,14 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "lidar_crossing_speed": False,
     "braking_demand": False,
     "crossing_demand": False,
+    "emergency_braking": None,
     "camera": False,
     "camera_size": 64,
     "camera_stack": 4,
     "camera_resolution": 0.75,
     "discrete_controls": False,
     "teacher": None,
+    "teacher_time_headway": 1.5,
     "max_steering": 0.3,
     "max_acceleration": 3.0,
     "max_braking": 8.0,
@@ -150,6 +164,7 @@ _RANGES = {
 EGO_SIZE = 9
 TEACHER_ACTION = "teacher_action"  # info key of the teacher's action (``teacher="idm"``)
 RSS_RESPONSE_S = 0.5  # ρ: the response time the safe_distance term allows before braking
+HOLD_SPEED = 2.0  # m/s: below it the emergency brake also holds the ego behind an object within 1 m
 SIDE_CLEARANCE_M = 1.0  # the side_clearance term's free gap: passing in the next lane's centre leaves 2 m
 
 
@@ -181,10 +196,15 @@ class DrivingEnv(AbstractEnv):
             check_choice(ENV_NAME, key, cfg[key], (True, False))
             if cfg[key] and not cfg["lidar"]:
                 raise ValueError(f"{ENV_NAME}: {key}=True needs lidar=True (it is read off the lidar's scan)")
+        if cfg["emergency_braking"] is not None:
+            check_range(ENV_NAME, "emergency_braking", cfg["emergency_braking"], 0.05, 5.0)
+            if not cfg["lidar"]:
+                raise ValueError(f"{ENV_NAME}: emergency_braking needs lidar=True (it brakes on the lidar's demands)")
         check_choice(ENV_NAME, "discrete_controls", cfg["discrete_controls"], (True, False))
         check_choice(ENV_NAME, "teacher", cfg["teacher"], (None, "idm"))
         if cfg["teacher"] is not None and cfg["discrete_controls"]:
             raise ValueError(f"{ENV_NAME}: teacher {cfg['teacher']!r} needs discrete_controls=False (a Box action)")
+        check_range(ENV_NAME, "teacher_time_headway", cfg["teacher_time_headway"], 0.5, 3.0)
         check_range(ENV_NAME, "policy_frequency", cfg["policy_frequency"], 1, 100)
         check_range(ENV_NAME, "lidar_beams", cfg["lidar_beams"], 4, 1024)
         check_range(ENV_NAME, "camera_size", cfg["camera_size"], 8, 512)
@@ -272,6 +292,7 @@ class DrivingEnv(AbstractEnv):
 
         self.last_controls = np.zeros(3)
         self.last_signal = 0
+        self.demand, self.held = 0.0, False
         self.last_accel = 0.0
         self.last_steering = 0.0
         self.ego_lane = lane
@@ -323,7 +344,7 @@ class DrivingEnv(AbstractEnv):
         if self.cfg["teacher"] is not None:
             from envs.driving_reference import IdmMobilDriver  # it imports this module
 
-            self._teacher = IdmMobilDriver(self, stateless=True)
+            self._teacher = IdmMobilDriver(self, stateless=True, time_headway=self.cfg["teacher_time_headway"])
             self._teacher.reset()
             info[TEACHER_ACTION] = self._teacher_action()
         return self._observe(), info
@@ -349,6 +370,11 @@ class DrivingEnv(AbstractEnv):
             controls, signal = np.asarray(action, dtype=float), 0
         steer = float(np.clip(controls[0], -1.0, 1.0))
         throttle, brake = (float(np.clip(c, 0.0, 1.0)) for c in controls[1:3])
+        threshold, emergency = cfg["emergency_braking"], False
+        if threshold is not None and (self.held or self.demand >= threshold):  # no throttle, at least the demand
+            needed = 1.0 if self.held else min(self.demand, 1.0)
+            emergency = throttle > 0.0 or brake < needed  # it overrides the driver
+            throttle, brake = 0.0, max(brake, needed)
 
         ego, dt, mu = self.vehicle, self.dt, self.friction
         v = max(ego.speed, 1e-3)
@@ -369,6 +395,7 @@ class DrivingEnv(AbstractEnv):
         self.steps += 1
 
         terms_raw = self._reward_terms(x_before, delta, accel, signal, dt)
+        terms_raw["emergency_braking"] = -float(emergency)
         weights = cfg["reward_weights"]
         terms = {k: weights[k] * terms_raw[k] for k in weights}
         reward = float(sum(terms.values()))
@@ -394,6 +421,7 @@ class DrivingEnv(AbstractEnv):
             "distance": float(ego.position[0]) - self.start_x,
             "lane": self.ego_lane,
             "turn_signal": signal,
+            "emergency_braking": emergency,
         }
         if self.cfg["teacher"] is not None and not (terminated or truncated):
             info[TEACHER_ACTION] = self._teacher_action()
@@ -561,10 +589,13 @@ class DrivingEnv(AbstractEnv):
                 scaled.append(np.clip(crossing / 50.0, -1.0, 1.0))
             obs["lidar"] = np.stack(scaled, 1).astype(np.float32)
             mu_b_max, reach, half_width = self.friction * cfg["max_braking"], ego.LENGTH / 2 + 1.0, LANE_WIDTH / 2 - 0.4
-            if cfg["braking_demand"]:
-                ego_obs.append(braking_demand(dist, closing, mu_b_max, reach, half_width))
-            if cfg["crossing_demand"]:
-                ego_obs.append(crossing_demand(dist, closing, crossing, mu_b_max, reach, half_width))
+            ahead = braking_demand(dist, closing, mu_b_max, reach, half_width)
+            entering = crossing_demand(dist, closing, crossing, mu_b_max, reach, half_width)
+            ego_obs += [ahead] * cfg["braking_demand"] + [entering] * cfg["crossing_demand"]
+            self.demand = max(ahead, entering)  # what ``emergency_braking`` acts on at the next step
+            self.held = ego.speed < HOLD_SPEED and held(
+                ego.position, ego.heading, ego.velocity, pos, length, width, vel, reach, half_width
+            )
         obs = {"ego": np.clip(np.array(ego_obs), -5.0, 5.0).astype(np.float32), **obs}  # ego first, as before
         if cfg["camera"]:
             frame = camera(

@@ -44,18 +44,21 @@ class _Standing(Vehicle):
 class IdmMobilDriver:
     """Acts in one ``Driving-v0`` env (``env.unwrapped``); call :meth:`reset` after every ``env.reset``."""
 
-    def __init__(self, env: DrivingEnv, stateless: bool = False) -> None:
-        """``stateless``: no memory between steps (see :meth:`act`), for labelling a student's states."""
+    def __init__(self, env: DrivingEnv, stateless: bool = False, time_headway: float = IDMVehicle.TIME_WANTED) -> None:
+        """``stateless``: no memory between steps (see :meth:`act`), for labelling a student's states;
+        ``time_headway``: IDM's T (s)."""
         if not isinstance(env, DrivingEnv):
             raise ValueError(f"the idm policy drives Driving-v0 only, not {type(env).__name__}")
         self.env = env
         self.stateless = stateless
+        self.time_headway = time_headway
 
     def reset(self) -> None:
         env, mu = self.env, self.env.friction
         self.ego = env.vehicle
         self.ego.target_speed = env.speed_limit  # v₀ for highway-env's IDM
         self.idm = IDMVehicle(env.road, self.ego.position, 0.0, 0.0, enable_lane_change=False)
+        self.idm.TIME_WANTED = self.time_headway
         self.idm.COMFORT_ACC_MAX = IDMVehicle.COMFORT_ACC_MAX * mu
         self.idm.COMFORT_ACC_MIN = IDMVehicle.COMFORT_ACC_MIN * mu
         self.target = self.origin = self.lane(self.ego)

@@ -29,6 +29,10 @@ and ``t_out = (|p_y| + half_width) ÷ u_in``. The ego reaches it at ``t_reach = 
 p_x − reach`` (at least 0.5 m); when ``[t_in, t_out]`` overlaps ``t_reach ± margin_s`` the demand is
 ``u_x² ÷ (2 g) ÷ (μ b_max)``, the largest over such beams.
 
+Hold: an object in the path whose near end is within ``reach`` of the ego's centre and that is not
+drawing away (``held``), from the objects' boxes as a short-range radar sees them (not the road edges):
+the emergency brake holds a creeping ego behind it.
+
 Camera: an ego-centred, world-aligned ``H × W`` raster (``resolution`` m per pixel): off-road 0, road
 surface 0.25, lane lines 0.5, the ego 0.75, other objects 1.0, drawn with PIL.
 """
@@ -124,6 +128,30 @@ def braking_demand(dist: np.ndarray, closing: np.ndarray, mu_b_max: float, reach
         return 0.0
     gap = np.maximum(ahead[in_path] - reach, 0.5)
     return float(np.clip(np.max(closing[in_path] ** 2 / (2.0 * gap)) / mu_b_max, 0.0, 5.0))
+
+
+def held(
+    ego_xy: np.ndarray,
+    ego_heading: float,
+    ego_velocity: np.ndarray,
+    positions: np.ndarray,
+    lengths: np.ndarray,
+    widths: np.ndarray,
+    velocities: np.ndarray,
+    reach: float,
+    half_width: float,
+) -> bool:
+    """Whether an object (``[N]`` arrays; road edges are none) is in the ego's path within ``reach`` of its
+    centre along its heading and not drawing away: the emergency brake's hold on a creeping ego, whose
+    braking demand stays low however close it gets (``v²`` is small)."""
+    if not len(positions):
+        return False
+    along = np.array([np.cos(ego_heading), np.sin(ego_heading)])
+    rel = positions - ego_xy
+    ahead, beside = rel @ along, rel @ np.array([-along[1], along[0]])
+    closing = -(velocities - ego_velocity) @ along
+    in_path = (ahead > 0.0) & (np.abs(beside) < half_width + widths / 2) & (ahead - lengths / 2 <= reach)
+    return bool((in_path & (closing >= 0.0)).any())
 
 
 def crossing_demand(

@@ -274,14 +274,24 @@ def _strip_node_metadata(path: Path) -> None:
     onnx.save(model, str(path))
 
 
-def export_policy(checkpoint: Path, fmt: str, out: Path, deterministic: bool = True) -> dict[str, Any]:
-    """Write ``out`` and its sidecar ``out.json``; returns the sidecar."""
+def export_policy(
+    checkpoint: Path, fmt: str, out: Path, deterministic: bool = True, env_overrides: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """Write ``out`` and its sidecar ``out.json``; returns the sidecar. ``env_overrides``: env settings the
+    policy ships with on top of its training's (one that changes the env's spaces is refused)."""
     if fmt not in FORMATS:
         raise UsageError(f"--format {fmt!r}; allowed values: {', '.join(FORMATS)}")
     policy = load_checkpoint(checkpoint)
+    experiment = policy.experiment
+    if env_overrides:
+        experiment = {**experiment, "env_config": {**experiment.get("env_config", {}), **env_overrides}}
+        trained, shipped = env_spaces(policy.experiment), env_spaces(experiment)
+        if [space_to_json(s) for s in trained] != [space_to_json(s) for s in shipped]:
+            keys = ", ".join(env_overrides)
+            raise UsageError(f"--set {keys}: changes the env's spaces, which the policy cannot take")
     graph = build_graph(policy, deterministic).eval()
     write_graph(graph, fmt, out)
-    spec = sidecar(graph, fmt, out, policy.experiment, policy.path)
+    spec = sidecar(graph, fmt, out, experiment, policy.path)
     sidecar_path(out).write_text(json.dumps(spec, indent=2))
     return spec
 

@@ -344,6 +344,52 @@ def test_braking_demand_is_the_deceleration_to_stop_behind_a_stalled_car_ahead_o
         DrivingEnv(braking_demand=True, lidar=False, camera=True)
 
 
+def test_emergency_braking_holds_a_creeping_ego_behind_an_object_within_a_metre():
+    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, sensor_noise=0.0, emergency_braking=0.5)
+    env.reset(seed=0)
+    ego = env.vehicle
+    ego.speed = 0.5
+    car = StalledVehicle(env.road, ego.position + np.array([ego.LENGTH + 0.5, 0.0]), 0.0, 0.0)  # 0.5 m apart
+    env.road.objects.append(car)
+    env.step(np.zeros(3))  # a scan with the car in it
+    for _ in range(20):
+        _, _, terminated, _, info = env.step(np.array([0.0, 1.0, 0.0]))
+        assert info["emergency_braking"] and not terminated
+    assert ego.speed == 0.0
+    car.position = ego.position + np.array([ego.LENGTH + 3.0, 0.0])  # 3 m apart: free to move up
+    env.step(np.zeros(3))
+    _, _, _, _, info = env.step(np.array([0.0, 1.0, 0.0]))
+    assert not info["emergency_braking"] and ego.speed > 0.0
+
+
+def _full_throttle_at_a_stalled_car(**config: Any) -> tuple[list[dict], Any]:
+    """Full throttle, no brake, at a stalled car ahead in the ego's lane; the infos until the episode ends."""
+    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, friction=0.6, sensor_noise=0.0, **config)
+    env.reset(seed=0)
+    ego = env.vehicle
+    stop_m = ego.speed**2 / (2.0 * 0.6 * env.cfg["max_braking"])
+    env.road.objects.append(StalledVehicle(env.road, ego.position + np.array([2.0 * stop_m + 30.0, 0.0]), 0.0, 0.0))
+    infos, done = [], False
+    while not done:
+        _, _, terminated, truncated, info = env.step(np.array([0.0, 1.0, 0.0]))
+        infos.append(info)
+        done = terminated or truncated
+    return infos, ego
+
+
+def test_emergency_braking_stops_a_car_driven_at_a_stalled_one_and_holds_it():
+    infos, _ = _full_throttle_at_a_stalled_car()
+    assert infos[-1]["hit"] == "stalled car/front" and not any(i["emergency_braking"] for i in infos)
+    infos, ego = _full_throttle_at_a_stalled_car(emergency_braking=0.5, reward_weights={"emergency_braking": 2.0})
+    assert not any(i["crashed"] for i in infos) and infos[-1]["speed"] == 0.0
+    assert all(i["reward_terms"]["emergency_braking"] == -2.0 * i["emergency_braking"] for i in infos)
+    assert infos[-1]["emergency_braking"]  # held behind the car: the throttle is still full
+    with pytest.raises(ValueError, match="emergency_braking"):
+        DrivingEnv(emergency_braking=0.0)
+    with pytest.raises(ValueError, match="emergency_braking"):
+        DrivingEnv(emergency_braking=0.5, lidar=False, camera=True)
+
+
 def test_crossing_demand_in_ego_sees_a_pedestrian_walking_toward_the_lane():
     env, ego = _empty_road(crossing_demand=True)
     side = 4.0 if ego.position[1] < LANE_WIDTH else -4.0

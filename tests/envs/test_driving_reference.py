@@ -63,13 +63,16 @@ def test_only_driving_is_driven():
         IdmMobilDriver(gym.make("CartPole-v1").unwrapped)
 
 
-def test_the_teacher_labels_are_the_stateless_drivers_actions_with_throttle_and_brake_unclipped():
-    """``teacher="idm"``: every reset and non-final step's info holds what the stateless driver would do
-    in the new state; acting on the labels (clipped to the action space) drives exactly as that driver
-    itself does, and the unclipped throttle or brake is negative while the other pedal is in use."""
+@pytest.mark.parametrize("headway", [1.5, 1.0])
+def test_the_teacher_labels_are_the_stateless_drivers_actions_with_throttle_and_brake_unclipped(headway: float):
+    """``teacher="idm"``: every reset and non-final step's info holds what the stateless driver (with IDM's
+    time headway at ``teacher_time_headway``) would do in the new state; acting on the labels (clipped to
+    the action space) drives exactly as that driver itself does, and the unclipped throttle or brake is
+    negative while the other pedal is in use."""
     kw = {**HAZARDS, "duration_s": 10.0}
-    env, labelled = gym.make("Driving-v0", **kw), gym.make("Driving-v0", teacher="idm", **kw)
-    driver = IdmMobilDriver(env.unwrapped, stateless=True)
+    env = gym.make("Driving-v0", **kw)
+    labelled = gym.make("Driving-v0", teacher="idm", teacher_time_headway=headway, **kw)
+    driver = IdmMobilDriver(env.unwrapped, stateless=True, time_headway=headway)
     env.reset(seed=3)
     driver.reset()
     _, info = labelled.reset(seed=3)
@@ -114,5 +117,7 @@ def test_the_teacher_setting_is_checked():
         gym.make("Driving-v0", teacher="mpc")
     with pytest.raises(ValueError, match="needs discrete_controls=False"):
         gym.make("Driving-v0", teacher="idm", discrete_controls=True)
+    with pytest.raises(ValueError, match="'teacher_time_headway' = 0.1 is out of range"):
+        gym.make("Driving-v0", teacher="idm", teacher_time_headway=0.1)
     _, info = gym.make("Driving-v0").reset(seed=0)
     assert "teacher_action" not in info  # off by default

@@ -160,6 +160,20 @@ def test_bad_observations_are_refused_by_field(checkpoints, tmp_path):
         policy.act([{**good, "lidar": np.full_like(good["lidar"], np.nan)}])
 
 
+def test_export_ships_env_settings_that_leave_the_spaces_alone(checkpoints, tmp_path, capsys):
+    """``--set env.KEY=VALUE``: settings the policy drives with (Driving-v0's emergency brake) go into the
+    sidecar's env settings; one that changes the spaces, or another section, is refused in one line."""
+    out, driving = tmp_path / "policy.onnx", str(checkpoints["dict"])
+    assert main(["export", "--checkpoint", driving, "--set", "env.emergency_braking=0.7", "--out", str(out)]) == 0
+    env_config = json.loads(sidecar_path(out).read_text())["env_config"]
+    assert env_config["emergency_braking"] == 0.7 and env_config["camera"] is True
+    assert main(["export", "--checkpoint", driving, "--set", "env.braking_demand=true", "--out", str(out)]) == 2
+    assert "--set braking_demand: changes the env's spaces" in capsys.readouterr().err
+    assert main(["export", "--checkpoint", driving, "--set", "model.actor_hiddens=[8]", "--out", str(out)]) == 2
+    assert "does not apply to export" in capsys.readouterr().err
+    assert "emergency_braking" in json.loads(sidecar_path(out).read_text())["env_config"]  # nothing overwritten
+
+
 def test_evaluate_an_exported_policy(checkpoints, tmp_path):
     out = tmp_path / "policy.onnx"
     assert main(["export", "--checkpoint", str(checkpoints["discrete"]), "--out", str(out)]) == 0
