@@ -589,13 +589,18 @@ class DrivingEnv(AbstractEnv):
                 scaled.append(np.clip(crossing / 50.0, -1.0, 1.0))
             obs["lidar"] = np.stack(scaled, 1).astype(np.float32)
             mu_b_max, reach, half_width = self.friction * cfg["max_braking"], ego.LENGTH / 2 + 1.0, LANE_WIDTH / 2 - 0.4
-            ahead = braking_demand(dist, closing, mu_b_max, reach, half_width)
-            entering = crossing_demand(dist, closing, crossing, mu_b_max, reach, half_width)
-            ego_obs += [ahead] * cfg["braking_demand"] + [entering] * cfg["crossing_demand"]
-            self.demand = max(ahead, entering)  # what ``emergency_braking`` acts on at the next step
-            self.held = ego.speed < HOLD_SPEED and held(
-                ego.position, ego.heading, ego.velocity, pos, length, width, vel, reach, half_width
-            )
+            aeb = cfg["emergency_braking"] is not None
+            if cfg["braking_demand"] or aeb:
+                ahead = braking_demand(dist, closing, mu_b_max, reach, half_width)
+                ego_obs += [ahead] * cfg["braking_demand"]
+            if cfg["crossing_demand"] or aeb:
+                entering = crossing_demand(dist, closing, crossing, mu_b_max, reach, half_width)
+                ego_obs += [entering] * cfg["crossing_demand"]
+            if aeb:  # what the emergency brake acts on at the next step
+                self.demand = max(ahead, entering)
+                self.held = ego.speed < HOLD_SPEED and held(
+                    ego.position, ego.heading, ego.velocity, pos, length, width, vel, reach, half_width
+                )
         obs = {"ego": np.clip(np.array(ego_obs), -5.0, 5.0).astype(np.float32), **obs}  # ego first, as before
         if cfg["camera"]:
             frame = camera(
