@@ -1,12 +1,12 @@
 """The Driving-v0 lidar: beams cast against oriented boxes, each beam's sector catching what the beams miss,
-and the braking and crossing demands read off a scan."""
+the braking and crossing demands read off a scan, and the emergency brake's hold."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from envs.driving_sensors import braking_demand, crossing_demand, lidar
+from envs.driving_sensors import braking_demand, crossing_demand, held, lidar
 
 BEAMS, RANGE = 128, 200.0
 FAR_EDGES = (-1000.0, 1000.0)  # road edges out of range: only the objects are seen
@@ -119,3 +119,27 @@ def test_crossing_demand_is_the_deceleration_to_stop_before_an_object_walking_in
     for other in (walking_away, standing, too_far, late):
         assert crossing_demand(*other, mu_b_max, reach, half_width) == 0.0
     assert py > half_width
+
+
+@pytest.mark.parametrize(
+    ("position", "velocity", "ego_speed", "expected"),
+    [
+        ((5.5, 0.0), (0.0, 0.0), 0.5, True),  # a stalled car 0.5 m ahead of the bumper, the ego creeping
+        ((5.5, 0.0), (0.0, 0.0), 0.0, True),  # the same, both standing
+        ((5.5, 0.0), (2.0, 0.0), 0.5, False),  # a car pulling away
+        ((5.5, 4.0), (0.0, 0.0), 0.5, False),  # beside, in the next lane
+        ((7.5, 0.0), (0.0, 0.0), 0.5, False),  # 2.5 m ahead of the bumper: beyond the reach
+        ((-6.0, 0.0), (0.0, 0.0), 0.5, False),  # behind
+    ],
+)
+def test_the_hold_takes_an_object_in_the_path_within_the_reach_not_drawing_away(
+    position, velocity, ego_speed, expected
+):
+    reach, half_width = 3.5, 1.6  # the env's: half the ego's 5 m length + 1 m; half a lane − 0.4 m
+    positions, velocities = np.array([position]), np.array([velocity])
+    sizes = np.array([5.0]), np.array([2.0])
+    ego_velocity = np.array([ego_speed, 0.0])
+    assert held(np.zeros(2), 0.0, ego_velocity, positions, *sizes, velocities, reach, half_width) is expected
+    turned = np.array([[-position[1], position[0]]])  # the same, the ego heading +90°
+    vel_turned = np.array([[-velocity[1], velocity[0]]])
+    assert held(np.zeros(2), np.pi / 2, ego_velocity[::-1], turned, *sizes, vel_turned, reach, half_width) is expected
