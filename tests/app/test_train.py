@@ -132,12 +132,14 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     )
     resumed = list(csv.DictReader(open(second / "progress.csv")))
     # The first iteration's episodes are played by the restored weights and filter: far above random,
-    # where lost weights play at ~22 and a lost filter no better. Near the checkpoint's level, not at it:
-    # the learner's first updates already reach the runners during that iteration, and only episodes
-    # shorter than the iteration end in it, so it can read half the checkpoint's evaluated return (the
-    # next iteration all of it). The counters carry on.
-    floor = max(35, 0.4 * min(level, 200))
-    assert float(resumed[0]["episode_return_mean"]) > floor, (level, _returns(resumed))
+    # where lost weights play at ~22 and a lost filter no better. Not at the checkpoint's level: the
+    # learner's first updates already reach the runners during that iteration, and only episodes shorter
+    # than the iteration end in it, so it can read well under half the checkpoint's evaluated return (a
+    # CI run read 70 against 186). By the second iteration the long episodes have ended too: the mean of
+    # the two is near the level, where a fresh start plays under 30 in its first ten thousand steps.
+    # The counters carry on.
+    first_two = _returns(resumed)[:2]
+    assert first_two[0] > 35 and sum(first_two) / 2 > 0.5 * min(level, 200), (level, _returns(resumed))
     assert int(resumed[0]["env_steps"]) > steps_at_checkpoint  # the step count continues
     assert int(resumed[0]["learner_updates"]) > int(rows[at - 1]["learner_updates"])  # and the learner's
     result = json.loads((second / "result.json").read_text())
