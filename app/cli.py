@@ -50,6 +50,12 @@ EXPORT_EXAMPLES = """examples:
   drover export --checkpoint runs/driving/checkpoints/final --set env.emergency_braking=0.7 --out runs/driving/p.onnx
 """
 
+AVERAGE_EXAMPLES = """examples:
+  drover average --checkpoint runs/driving/checkpoints/iter_000800 runs/driving/checkpoints/iter_000900 \\
+      runs/driving/checkpoints/final --out runs/driving/checkpoints/mean_800_final
+  drover evaluate --checkpoint runs/driving/checkpoints/mean_800_final --episodes 200 --seed 3000000
+"""
+
 SERVE_EXAMPLES = """examples:
   drover serve --checkpoint runs/spider/policy.onnx --port 8000
   curl -s -X POST http://127.0.0.1:8000/act -d '{"observation": [0.1, 0.2, ...]}'
@@ -262,6 +268,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="env settings shipped with the policy, on top of its training's (not its spaces)",
     )
 
+    a = sub.add_parser(
+        "average",
+        help="average the policy weights of checkpoints of one run",
+        epilog=AVERAGE_EXAMPLES,
+        formatter_class=raw,
+    )
+    a.add_argument(
+        "--checkpoint",
+        type=Path,
+        nargs="+",
+        required=True,
+        help="two or more checkpoint directories of one run; the first gives the filter and optimizer state",
+    )
+    a.add_argument("--out", type=Path, required=True, help="the checkpoint directory to write (must not exist)")
+
     v = sub.add_parser("serve", help="serve a policy over HTTP (Ray Serve)", epilog=SERVE_EXAMPLES, formatter_class=raw)
     v.add_argument("--checkpoint", type=Path, required=True, help="checkpoint directory or exported FILE.onnx")
     v.add_argument("--host", default="127.0.0.1", help="address to bind (default: loopback only)")
@@ -390,6 +411,12 @@ def main(argv: list[str] | None = None) -> int:
             overrides = _env_overrides(args.set, "export")
             spec = export_policy(args.checkpoint, args.format, args.out, not args.stochastic, overrides)
             print(f"exported {spec['env']} policy: {args.out} (sidecar {sidecar_path(args.out)})")
+        elif args.command == "average":
+            from app.policy.average import average_checkpoints, check_averageable
+
+            check_averageable(args.checkpoint, args.out)
+            out = average_checkpoints(args.checkpoint, args.out)
+            print(f"averaged {len(args.checkpoint)} checkpoints' weights: {out}")
         elif args.command == "serve":
             from app.policy.export import check_checkpoint
             from app.policy.serve import serve_policy

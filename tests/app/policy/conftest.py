@@ -34,7 +34,9 @@ MODELS = {"dict": {**TINY, "conv_filters": [[4, 4, 2], [8, 3, 1]], "conv_out": 1
 
 @pytest.fixture(scope="session")
 def checkpoints(tmp_path_factory, ray_local) -> dict[str, Path]:
-    """One briefly trained checkpoint per case (the filter has statistics, the weights moved)."""
+    """One briefly trained checkpoint per case (the filter has statistics, the weights moved); for "box"
+    also "box_next", the same run one iteration on (two checkpoints of one run, as ``drover average``
+    takes)."""
     out = {}
     for case, (env, env_config, training) in CASES.items():
         overrides = {"env": env_config, "model": MODELS.get(case, TINY), "training": training}
@@ -51,6 +53,9 @@ def checkpoints(tmp_path_factory, ray_local) -> dict[str, Path]:
             algo.train()
             path = tmp_path_factory.mktemp(case) / "checkpoints" / "final"
             out[case] = Path(save_checkpoint(algo, experiment, path))
+            if case == "box":
+                algo.train()
+                out["box_next"] = Path(save_checkpoint(algo, experiment, path.parent / "next"))
         finally:
             algo.stop()
     return out
