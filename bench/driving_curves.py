@@ -4,7 +4,8 @@
 
 Each ``NAME=RUN_DIR`` reads ``RUN_DIR/progress.csv``; runs with the same name are one run continued with
 ``--resume`` (their rows are joined in env-step order). The training return (stochastic policy, mean
-over the episodes of each iteration) is smoothed over 50k env steps. Writes
+over the episodes of each iteration) is smoothed over 50k env steps (whole windows only: the last
+iterations alone would make a spike at the end). Writes
 ``bench/results/driving_lidar_learning_curve.png``.
 """
 
@@ -27,7 +28,7 @@ def read(run: Path) -> list[tuple[int, float]]:
 
 def smooth(points: list[tuple[int, float]]) -> tuple[list[int], list[float]]:
     xs, ys = [], []
-    for start in range(0, points[-1][0] + 1, WINDOW // 5):
+    for start in range(0, max(points[-1][0] - WINDOW, 0) + 1, WINDOW // 5):  # whole windows only
         window = [r for s, r in points if start <= s < start + WINDOW]
         if window:
             xs.append(start + WINDOW // 2)

@@ -30,7 +30,7 @@ sys.path.insert(0, str(ROOT))
 from app import driving_figures  # noqa: E402
 from app.evaluate import HELD_OUT_SEED, evaluate  # noqa: E402
 from app.experiment import EXPERIMENT_FILE  # noqa: E402
-from app.policy.export import shipped_policy, sidecar_path  # noqa: E402
+from app.policy.export import shipped_policy, sidecar_path, training_figures  # noqa: E402
 
 RESULTS = ROOT / "bench" / "results" / "driving_table.json"
 SENSOR_KEYS = (
@@ -52,16 +52,18 @@ def _named(text: str) -> tuple[str, Path]:
 
 
 def _experiment(directory: Path) -> dict:
-    """``env_config`` and the training figures of a checkpoint (its experiment file and the run's
-    result.json) or of a model directory (its sidecar)."""
+    """``env_config``, the training figures at the checkpoint (``app.policy.export``'s: its row of
+    progress.csv, or the run's result.json; for a ``drover average`` checkpoint, its latest source's) and
+    ``averaged`` (the checkpoints a ``drover average`` one averages, else None) of a checkpoint, or of a
+    model directory (its sidecar)."""
     policy = shipped_policy(directory)
     if policy is not None:
         spec = json.loads(sidecar_path(policy).read_text())
-        return {"env_config": spec["env_config"], "training": spec.get("training")}
+        averaged = spec.get("averaged_from")
+        return {"env_config": spec["env_config"], "training": spec.get("training"), "averaged": averaged}
     experiment = json.loads((directory / EXPERIMENT_FILE).read_text())
-    run = directory.parent.parent / "result.json"  # runs/NAME/checkpoints/final
-    result = json.loads(run.read_text()) if run.is_file() else None
-    return {"env_config": experiment["env_config"], "training": result}
+    training = training_figures(directory, experiment)
+    return {"env_config": experiment["env_config"], "training": training, "averaged": experiment.get("averaged_from")}
 
 
 def _kept(path: Path, episodes: int, seed: int, env_config: dict, rerun: set[str]) -> dict:
@@ -113,6 +115,8 @@ def main(argv: list[str] | None = None) -> int:
         reports[name] = {k: v for k, v in report.items() if k != "per_episode"}
         if checkpoint is not None and (result := _experiment(checkpoint)["training"]):
             training[name] = {k: result.get(k) for k in ("env_steps", "wall_s", "episode_return_mean")}
+            if averaged := _experiment(checkpoint)["averaged"]:
+                training[name]["averaged_checkpoints"] = len(averaged)
         print(f"{name}: {args.episodes} episodes in {seconds[name]:.0f} s", flush=True)
     reports = {**{name: reports[name] for name, _ in drivers}, **reports}  # the named first, then the kept
     table = driving_figures.markdown_table(reports)

@@ -319,6 +319,13 @@ def driving_table() -> str:
         f"{data['first_seed']:,}; env settings: {config}; evaluation wall time: {walls}."
     )
     for name, run in data.get("training", {}).items():
+        if run.get("averaged_checkpoints"):  # drover average: the figures are those of its latest checkpoint
+            lines.append(
+                f"{name} is the mean of the weights of {run['averaged_checkpoints']} checkpoints of one `drover "
+                f"train` run (`drover average`), the latest at {_int(run['env_steps'])} env steps and "
+                f"{_int(run['wall_s'])} s (training return {run['episode_return_mean']:.0f} there)."
+            )
+            continue
         lines.append(
             f"{name} was trained for {_int(run['env_steps'])} env steps in {_int(run['wall_s'])} s "
             f"(`drover train`, training return {run['episode_return_mean']:.0f} at the end)."

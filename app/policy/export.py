@@ -194,7 +194,7 @@ def sidecar(graph: PolicyGraph, fmt: str, file: Path, experiment: dict[str, Any]
         "weights_seq_no": _weights_seq_no(checkpoint) if checkpoint is not None else None,
         "checkpoint": str(checkpoint) if checkpoint is not None else None,
         "averaged_from": experiment.get("averaged_from"),
-        "training": _training_figures(checkpoint, experiment) if checkpoint is not None else None,
+        "training": training_figures(checkpoint, experiment) if checkpoint is not None else None,
     }
 
 
@@ -210,13 +210,13 @@ def _weights_seq_no(checkpoint: Path) -> int | None:
     return int(value) if value is not None else None
 
 
-def _training_figures(checkpoint: Path, experiment: dict[str, Any] | None = None) -> dict[str, Any] | None:
+def training_figures(checkpoint: Path, experiment: dict[str, Any] | None = None) -> dict[str, Any] | None:
     """The run's figures at this checkpoint: for ``OUTPUT/checkpoints/iter_N`` the row of iteration N in
     ``OUTPUT/progress.csv``, otherwise (``final``, ``best``) the run's summary ``OUTPUT/result.json``; for
     a ``drover average`` checkpoint, those of the latest checkpoint it averages."""
     sources = (experiment or {}).get("averaged_from")
     if sources:
-        found = [f for f in (_training_figures(Path(p)) for p in sources) if f and "env_steps" in f]
+        found = [f for f in (training_figures(Path(p)) for p in sources) if f and "env_steps" in f]
         return max(found, key=lambda f: f["env_steps"]) if found else None
     run = checkpoint.parent.parent
     keys = ("env_steps", "wall_s", "episode_return_mean", "best_episode_return_mean", "iterations")
