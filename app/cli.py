@@ -412,9 +412,8 @@ def main(argv: list[str] | None = None) -> int:
             spec = export_policy(args.checkpoint, args.format, args.out, not args.stochastic, overrides)
             print(f"exported {spec['env']} policy: {args.out} (sidecar {sidecar_path(args.out)})")
         elif args.command == "average":
-            from app.policy.average import average_checkpoints, check_averageable
+            from app.policy.average import average_checkpoints
 
-            check_averageable(args.checkpoint, args.out)
             out = average_checkpoints(args.checkpoint, args.out)
             print(f"averaged {len(args.checkpoint)} checkpoints' weights: {out}")
         elif args.command == "serve":

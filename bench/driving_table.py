@@ -113,9 +113,10 @@ def main(argv: list[str] | None = None) -> int:
             )
         seconds[name] = time.perf_counter() - start
         reports[name] = {k: v for k, v in report.items() if k != "per_episode"}
-        if checkpoint is not None and (result := _experiment(checkpoint)["training"]):
+        source_run = _experiment(checkpoint) if checkpoint is not None else {}
+        if result := source_run.get("training"):
             training[name] = {k: result.get(k) for k in ("env_steps", "wall_s", "episode_return_mean")}
-            if averaged := _experiment(checkpoint)["averaged"]:
+            if averaged := source_run["averaged"]:
                 training[name]["averaged_checkpoints"] = len(averaged)
         print(f"{name}: {args.episodes} episodes in {seconds[name]:.0f} s", flush=True)
     reports = {**{name: reports[name] for name, _ in drivers}, **reports}  # the named first, then the kept

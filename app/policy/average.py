@@ -50,15 +50,17 @@ def check_averageable(paths: list[Path], out: Path) -> list[dict[str, Any]]:
 
 
 def average_checkpoints(paths: list[Path], out: Path) -> Path:
-    """Write at ``out`` a copy of ``paths[0]`` with the RLModule weights averaged over ``paths``."""
+    """Write at ``out`` a copy of ``paths[0]`` with the RLModule weights averaged over ``paths`` (checked
+    first, by :func:`check_averageable`, before torch and RLlib are imported)."""
+    paths = [p.resolve() for p in paths]
+    experiments = check_averageable(paths, out)
+
     import torch
     from ray.rllib.core.rl_module.rl_module import RLModule
 
     import envs  # noqa: F401  (registers Spider-v0 / Driving-v0)
     from envs.user_envs import ensure_registered
 
-    paths = [p.resolve() for p in paths]
-    experiments = check_averageable(paths, out)
     ensure_registered(experiments[0]["env"], experiments[0].get("env_modules", []))
     modules: list[Any] = [RLModule.from_checkpoint(p / MODULE_DIR) for p in paths]  # VTracePPO's torch modules
     with torch.no_grad():

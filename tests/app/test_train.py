@@ -134,9 +134,9 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     # The first iteration's episodes are played by the restored weights and filter: far above random,
     # where lost weights play at ~22 and a lost filter no better. Not at the checkpoint's level: the
     # learner's first updates already reach the runners during that iteration, and only episodes shorter
-    # than the iteration end in it, so it can read well under half the checkpoint's evaluated return (a
-    # CI run read 70 against 186). By the second iteration the long episodes have ended too: the mean of
-    # the two is near the level, where a fresh start plays under 30 in its first ten thousand steps.
+    # than the iteration end in it, so it can read well under half the checkpoint's evaluated return. By
+    # the second iteration the long episodes have ended too: the mean of the two is near the level, far
+    # above what a fresh start plays in its first iterations.
     # The counters carry on.
     first_two = _returns(resumed)[:2]
     assert first_two[0] > 35 and sum(first_two) / 2 > 0.5 * min(level, 200), (level, _returns(resumed))
