@@ -128,7 +128,7 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     steps_at_checkpoint = int(rows[at - 1]["env_steps"])
     _run(
         ["train", "--env", "CartPole-v1", "--seed", "0", "--resume", str(periodic), "--output", str(second)]
-        + ["--stop-timesteps", str(steps_at_checkpoint + 6_000), "--set", *common]
+        + ["--stop-timesteps", str(steps_at_checkpoint + 12_000), "--set", *common]  # two iterations or more
     )
     resumed = list(csv.DictReader(open(second / "progress.csv")))
     # The first iteration's episodes are played by the restored weights and filter: far above random,
@@ -139,7 +139,7 @@ def test_a_killed_runner_is_restarted_and_a_resume_carries_on_at_the_return_it_h
     # above what a fresh start plays in its first iterations.
     # The counters carry on.
     first_two = _returns(resumed)[:2]
-    assert first_two[0] > 35 and sum(first_two) / 2 > 0.5 * min(level, 200), (level, _returns(resumed))
+    assert first_two[0] > 35 and sum(first_two) / len(first_two) > 0.5 * min(level, 200), (level, _returns(resumed))
     assert int(resumed[0]["env_steps"]) > steps_at_checkpoint  # the step count continues
     assert int(resumed[0]["learner_updates"]) > int(rows[at - 1]["learner_updates"])  # and the learner's
     result = json.loads((second / "result.json").read_text())
