@@ -7,7 +7,8 @@ Per episode (from the env's ``info`` dicts; the scenario from the reset ``info``
 - ``lane_changes``, ``unsignalled_lane_changes`` (counted by the env only with ``discrete_controls``, whose
   action has a turn signal) and ``speeding_onsets`` (steps where the ego starts exceeding the limit);
 - ``jerk_rms``: √(mean over steps of ȧ²), ȧ the change of the commanded acceleration per second (m/s³);
-- ``emergency_brakings``: steps where the env's emergency brake (``emergency_braking``) starts to act.
+- ``emergency_brakings``: steps where the env's emergency brake (``emergency_braking``) starts to act;
+  ``side_guard_steers`` the same for its side guard (``side_guard``).
 
 Aggregates: rates over episodes (collision, off-road), counts per km and per 100 km over the distance
 driven, means over episodes, ``collisions_by_hit`` (count per ``hit``); ``by_scenario`` the same for each
@@ -43,6 +44,7 @@ TABLE_COLUMNS = (
     ("speeding_onsets_per_km", "speeding onsets / km", "{:.2f}"),
     ("jerk_rms_mean", "jerk RMS (m/s³)", "{:.1f}"),
     ("emergency_brakings_per_km", "emergency brakings / km", "{:.2f}"),
+    ("side_guard_steers_per_km", "side-guard steers / km", "{:.2f}"),
 )
 
 
@@ -54,8 +56,9 @@ class DrivingEpisode:
         self.steps = 0
         self.speed_sum = self.fraction_sum = self.jerk_sq_sum = 0.0
         self.unsignalled = self.speeding_onsets = self.lane_changes = self.emergency_brakings = 0
+        self.side_guard_steers = 0
         self.lane: int | None = None
-        self.was_speeding = self.was_braking = self.crashed = self.offroad = False
+        self.was_speeding = self.was_braking = self.was_guarding = self.crashed = self.offroad = False
         self.distance = 0.0
         self.hit: str | None = None
 
@@ -71,6 +74,9 @@ class DrivingEpisode:
         braking = bool(info.get("emergency_braking", False))
         self.emergency_brakings += int(braking and not self.was_braking)
         self.was_braking = braking
+        guarding = bool(info.get("side_guard", False))
+        self.side_guard_steers += int(guarding and not self.was_guarding)
+        self.was_guarding = guarding
         self.unsignalled += int(bool(info.get("unsignalled_lane_change", False)))
         lane = info.get("lane")
         self.lane_changes += int(self.lane is not None and lane != self.lane)
@@ -96,6 +102,7 @@ class DrivingEpisode:
             "violations": self.unsignalled + self.speeding_onsets,
             "jerk_rms": math.sqrt(self.jerk_sq_sum / n),
             "emergency_brakings": self.emergency_brakings,
+            "side_guard_steers": self.side_guard_steers,
             "scenario_kinds": kinds or [CLEAR],
         }
 
@@ -124,6 +131,7 @@ def figures(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         "violations_per_km": _per_km(sum(e["violations"] for e in episodes), km),
         "jerk_rms_mean": float(np.mean([e["jerk_rms"] for e in episodes])),
         "emergency_brakings_per_km": _per_km(sum(e.get("emergency_brakings", 0) for e in episodes), km),
+        "side_guard_steers_per_km": _per_km(sum(e.get("side_guard_steers", 0) for e in episodes), km),
         "collisions_by_hit": dict(Counter(e["hit"] for e in episodes if e["crashed"] and e.get("hit")).most_common()),
     }
 

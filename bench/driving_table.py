@@ -9,7 +9,7 @@ same initial scenarios. A DIR is a checkpoint written by ``drover train`` or a m
 (``DIR/policy.onnx`` and its sidecar, as ``models/`` ships), acting deterministically either way; each
 keeps its own sensor and action settings (:data:`SENSOR_KEYS`: policies trained on different sensors can
 share the table) and its own :data:`OWN_KEYS` (what it was trained with that sets no scenario: the
-teacher, the reward weights, and the emergency brake, a part of its car). Writes
+teacher, the reward weights, and the emergency brake and side guard, parts of its car). Writes
 ``bench/results/driving_table.json`` (the reports, per-episode figures left out) and prints the markdown
 table that ``bench/report.py`` puts in ``docs/benchmarks.md``. ``--update`` re-runs only the drivers named
 (and IDM/MOBIL) and keeps the others' rows from ``--out``.
@@ -39,7 +39,7 @@ SENSOR_KEYS = (
     *("braking_demand", "crossing_demand"),
     "discrete_controls",
 )
-OWN_KEYS = ("teacher", "teacher_time_headway", "reward_weights", "emergency_braking")
+OWN_KEYS = ("teacher", "teacher_time_headway", "reward_weights", "emergency_braking", "side_guard")
 
 
 def _named(text: str) -> tuple[str, Path]:

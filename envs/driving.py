@@ -37,9 +37,16 @@ driver: when the larger of the last scan's braking and crossing demands (the one
 either way) is at least θ, the throttle is cut and the brake is at least min(demand, 1), which stops the
 ego 1 m short of the object. Below ``HOLD_SPEED`` it also brakes fully while an object in the path is
 within that metre and not drawing away (``envs.driving_sensors.held``): a creeping ego's demand stays
-low however close it gets. ``info["emergency_braking"]`` marks the steps where it overrides the driver
-(cuts a throttle or raises a brake), as the ``emergency_braking`` reward term does; ``ego`` shows the
-controls applied.
+low however close it gets (its gap is at least 0.5 m, so below about √(θ μ b_max) it never reaches θ).
+``info["emergency_braking"]`` marks the steps where it overrides the driver (cuts a throttle or raises a
+brake), as the ``emergency_braking`` reward term does; ``ego`` shows the controls applied.
+
+Side guard (``side_guard=g`` m, off by default), as a car's blind-spot steering assist: when a vehicle
+beside the ego (their lengths overlapping) will be within ``g`` of its side within 1 s, at the current
+relative velocities, while that gap closes or is short already (``envs.driving_sensors.side_threats``),
+the front-wheel angle is at least the one that steers the ego away from it at 0.5 m/s
+(``DrivingEnv._side_guard``; holding its line when both sides are threatened). ``info["side_guard"]``
+marks the steps where it overrides the driver; ``ego`` shows the steering applied.
 
 Reward: ``Σ_k w_k · term_k`` over ``reward_weights``, each weighted term in ``info["reward_terms"]``:
 ``progress`` Δx ÷ (speed limit · dt) (≈ 1 per step at the limit), ``arrival`` 1 on reaching the
@@ -94,7 +101,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from envs.config import check_choice, check_range, resolve_config
 from envs.driving_road import LANE_WIDTH, Pedestrian, StalledVehicle, StraightNetwork, StraightRoad
-from envs.driving_sensors import braking_demand, camera, crossing_demand, held, lidar
+from envs.driving_sensors import braking_demand, camera, crossing_demand, held, lidar, side_threats
 from envs.driving_traffic import TrafficVehicle
 
 ENV_NAME = "Driving-v0"
@@ -136,6 +143,7 @@ DEFAULT_CONFIG: dict[str, Any] = {
     "braking_demand": False,
     "crossing_demand": False,
     "emergency_braking": None,
+    "side_guard": None,
     "camera": False,
     "camera_size": 64,
     "camera_stack": 4,
@@ -164,7 +172,10 @@ _RANGES = {
 EGO_SIZE = 9
 TEACHER_ACTION = "teacher_action"  # info key of the teacher's action (``teacher="idm"``)
 RSS_RESPONSE_S = 0.5  # ρ: the response time the safe_distance term allows before braking
-HOLD_SPEED = 2.0  # m/s: below it the emergency brake also holds the ego behind an object within 1 m
+HOLD_SPEED = 3.0  # m/s: below it the emergency brake also holds the ego behind an object within 1 m
+SIDE_GUARD_HORIZON_S = 1.0  # how far ahead the side guard extrapolates the gaps beside the ego
+SIDE_GUARD_AWAY_SPEED = 0.5  # m/s: the lateral speed at which it steers the ego away from a threat
+SIDE_GUARD_RESPONSE_S = 0.5  # the time it gives the ego to turn to the heading of that speed
 SIDE_CLEARANCE_M = 1.0  # the side_clearance term's free gap: passing in the next lane's centre leaves 2 m
 
 
@@ -200,6 +211,8 @@ class DrivingEnv(AbstractEnv):
             check_range(ENV_NAME, "emergency_braking", cfg["emergency_braking"], 0.05, 5.0)
             if not cfg["lidar"]:
                 raise ValueError(f"{ENV_NAME}: emergency_braking needs lidar=True (it brakes on the lidar's demands)")
+        if cfg["side_guard"] is not None:
+            check_range(ENV_NAME, "side_guard", cfg["side_guard"], 0.1, 3.0)
         check_choice(ENV_NAME, "discrete_controls", cfg["discrete_controls"], (True, False))
         check_choice(ENV_NAME, "teacher", cfg["teacher"], (None, "idm"))
         if cfg["teacher"] is not None and cfg["discrete_controls"]:
@@ -292,7 +305,7 @@ class DrivingEnv(AbstractEnv):
 
         self.last_controls = np.zeros(3)
         self.last_signal = 0
-        self.demand, self.held = 0.0, False
+        self.demand, self.held, self.threats = 0.0, False, (False, False)
         self.last_accel = 0.0
         self.last_steering = 0.0
         self.ego_lane = lane
@@ -380,6 +393,10 @@ class DrivingEnv(AbstractEnv):
         v = max(ego.speed, 1e-3)
         delta_max = min(cfg["max_steering"], float(np.arctan(mu * GRAVITY * ego.LENGTH / v**2)))
         delta = steer * delta_max
+        guarded = cfg["side_guard"] is not None and any(self.threats)
+        if guarded:  # steers at least as far from a threatened side as the guard asks
+            delta, guarded = self._side_guard(delta, delta_max)
+            steer = delta / delta_max
         accel = mu * (throttle * cfg["max_acceleration"] - brake * cfg["max_braking"])
         accel = max(accel, -ego.speed / dt)  # brakes stop the car, they do not reverse it
         ego.act({"steering": delta, "acceleration": accel})
@@ -422,6 +439,7 @@ class DrivingEnv(AbstractEnv):
             "lane": self.ego_lane,
             "turn_signal": signal,
             "emergency_braking": emergency,
+            "side_guard": guarded,
         }
         if self.cfg["teacher"] is not None and not (terminated or truncated):
             info[TEACHER_ACTION] = self._teacher_action()
@@ -430,6 +448,25 @@ class DrivingEnv(AbstractEnv):
     def _teacher_action(self) -> np.ndarray:
         """The teacher's action for the current state, throttle and brake unclipped (``IdmMobilDriver.act``)."""
         return np.asarray(self._teacher.act(clip=False), np.float32)
+
+    def _side_guard(self, delta: float, delta_max: float) -> tuple[float, bool]:
+        """The front-wheel angle under the side guard and whether it overrides the driver's ``delta``: the
+        angle ``δ_g = (ψ* − ψ) L ÷ (v T)`` that turns the ego within ``T = SIDE_GUARD_RESPONSE_S`` to the
+        heading ``ψ* = asin(±SIDE_GUARD_AWAY_SPEED ÷ v)`` that moves it away from the threatened side (0,
+        holding its line, when both are threatened or the road edge is within 1.5 m on the other), from
+        ψ̇ ≈ v δ ÷ L (highway-env's bicycle model, small angles); the driver keeps any angle that turns
+        away harder."""
+        ego, (left, right) = self.vehicle, self.threats
+        away = float(left) - float(right)  # +1: toward +y, the ego's right
+        y = float(ego.position[1])
+        if (away > 0 and y > self.road_edges[1] - 1.5) or (away < 0 and y < self.road_edges[0] + 1.5):
+            away = 0.0
+        v = max(float(ego.speed), 1.0)
+        target = float(np.arcsin(np.clip(away * SIDE_GUARD_AWAY_SPEED / v, -0.5, 0.5)))
+        needed = (target - ego.heading) * ego.LENGTH / (v * SIDE_GUARD_RESPONSE_S)
+        needed = float(np.clip(needed, -delta_max, delta_max))
+        guarded = max(delta, needed) if away > 0 else min(delta, needed) if away < 0 else needed
+        return guarded, abs(guarded - delta) > 1e-9
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -601,6 +638,18 @@ class DrivingEnv(AbstractEnv):
                 self.held = ego.speed < HOLD_SPEED and held(
                     ego.position, ego.heading, ego.velocity, pos, length, width, vel, reach, half_width
                 )
+        if cfg["side_guard"] is not None:  # what the side guard acts on at the next step
+            self.threats = side_threats(
+                ego.position,
+                ego.velocity,
+                (ego.LENGTH, ego.WIDTH),
+                pos,
+                length,
+                width,
+                vel,
+                cfg["side_guard"],
+                SIDE_GUARD_HORIZON_S,
+            )
         obs = {"ego": np.clip(np.array(ego_obs), -5.0, 5.0).astype(np.float32), **obs}  # ego first, as before
         if cfg["camera"]:
             frame = camera(

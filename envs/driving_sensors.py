@@ -33,6 +33,13 @@ Hold: an object in the path whose near end is within ``reach`` of the ego's cent
 drawing away (``held``), from the objects' boxes as a short-range radar sees them (not the road edges):
 the emergency brake holds a creeping ego behind it.
 
+Side threats: the objects beside the ego now, their lengths overlapping along the road within 1 m
+(``|Δx| < ½(l + l_o) + 1``), from their boxes as short-range corner radars see them (as for the hold),
+whose lateral gap to the ego's side ``|Δy(t)| − ½(w + w_o)`` falls below ``gap`` at some ``t ∈ [0,
+horizon]`` at the current relative velocity, while the gap closes (``sign(Δy) Δv_y < 0``) or while it is short
+now: the side guard's trigger, one flag per side of the ego. Vehicles only (1 m wide or more): a pedestrian
+crosses the whole path, so steering away from one's side can meet it (the emergency brake's to handle).
+
 Camera: an ego-centred, world-aligned ``H × W`` raster (``resolution`` m per pixel): off-road 0, road
 surface 0.25, lane lines 0.5, the ego 0.75, other objects 1.0, drawn with PIL.
 """
@@ -152,6 +159,33 @@ def held(
     closing = -(velocities - ego_velocity) @ along
     in_path = (ahead > 0.0) & (np.abs(beside) < half_width + widths / 2) & (ahead - lengths / 2 <= reach)
     return bool((in_path & (closing >= 0.0)).any())
+
+
+def side_threats(
+    ego_xy: np.ndarray,
+    ego_velocity: np.ndarray,
+    ego_size: tuple[float, float],
+    positions: np.ndarray,
+    lengths: np.ndarray,
+    widths: np.ndarray,
+    velocities: np.ndarray,
+    gap: float,
+    horizon_s: float,
+    samples: int = 6,
+) -> tuple[bool, bool]:
+    """Whether an object (``[N]`` arrays, road frame: x along the road, +y to the ego's right) threatens the
+    ego's side, ``(left, right)`` (see the module docstring): the side guard's trigger."""
+    if not len(positions):
+        return False, False
+    t = np.linspace(0.0, horizon_s, samples)[:, None]
+    rel, rel_v = positions - ego_xy, velocities - ego_velocity
+    dy = rel[:, 1] + rel_v[:, 1] * t  # [T, N]
+    beside = np.abs(rel[:, 0]) < (ego_size[0] + lengths) / 2.0 + 1.0  # now: one ahead is the brake's
+    near = beside & (np.abs(dy) - (ego_size[1] + widths) / 2.0 < gap)
+    side = np.sign(rel[:, 1])
+    vehicle = widths >= 1.0  # a pedestrian walks across the ego's path: moving away from one may meet it
+    threat = vehicle & near.any(axis=0) & ((side * rel_v[:, 1] < 0.0) | near[0])  # the gap closes or is short
+    return bool((threat & (side < 0)).any()), bool((threat & (side > 0)).any())
 
 
 def crossing_demand(

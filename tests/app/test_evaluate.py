@@ -35,11 +35,19 @@ def test_driving_figures_from_infos():
     limit = {"speed_limit": 25.0}
     infos = [
         {"speed": 20.0, "speeding": False, "distance": 2.0, "lane": 0, "jerk": 3.0, "emergency_braking": True},
-        {"speed": 30.0, "speeding": True, "distance": 5.0, "lane": 0, "jerk": 4.0},  # starts speeding
+        {
+            "speed": 30.0,
+            "speeding": True,
+            "distance": 5.0,
+            "lane": 0,
+            "jerk": 4.0,
+            "side_guard": True,
+        },  # starts speeding
         {"speed": 30.0, "speeding": True, "distance": 8.0, "lane": 1, "emergency_braking": True},  # not a new onset
         {
             "speed": 20.0,
             "emergency_braking": True,  # still braking: not a new onset
+            "side_guard": True,  # steering again: a new onset
             "unsignalled_lane_change": True,
             "crashed": True,
             "hit": "car/rear",
@@ -53,12 +61,13 @@ def test_driving_figures_from_infos():
     assert ep["violations"] == 2 and ep["crashed"] and ep["mean_speed"] == pytest.approx(25.0)
     assert ep["speed_fraction"] == pytest.approx(1.0) and ep["lane_changes"] == 1
     assert ep["jerk_rms"] == pytest.approx(math.sqrt((9 + 16) / 4))
-    assert ep["scenario_kinds"] == ["stalled cars"] and ep["emergency_brakings"] == 2
+    assert ep["scenario_kinds"] == ["stalled cars"] and ep["emergency_brakings"] == 2 and ep["side_guard_steers"] == 2
     other = {**ep, "crashed": False, "violations": 0, "speeding_onsets": 0, "unsignalled_lane_changes": 0}
     report = aggregate("Driving-v0", [ep, {**other, "distance_m": 990.0, "scenario_kinds": ["none of these"]}])
     assert report["collision_rate"] == 0.5 and report["collisions_per_100km"] == pytest.approx(100.0)
     assert report["violations_per_km"] == pytest.approx(2 / 1.0)
     assert report["emergency_brakings_per_km"] == pytest.approx(4 / 1.0)
+    assert report["side_guard_steers_per_km"] == pytest.approx(4 / 1.0)
     assert report["by_scenario"]["stalled cars"]["collision_rate"] == 1.0
     assert report["by_scenario"]["none of these"]["collision_rate"] == 0.0
     assert report["by_scenario"]["pedestrians"] == {"episodes": 0}

@@ -344,12 +344,16 @@ def test_braking_demand_is_the_deceleration_to_stop_behind_a_stalled_car_ahead_o
         DrivingEnv(braking_demand=True, lidar=False, camera=True)
 
 
-def test_emergency_braking_holds_a_creeping_ego_behind_an_object_within_a_metre():
-    env = DrivingEnv(traffic_density=0.0, stalled_vehicles=0, pedestrians=0, sensor_noise=0.0, emergency_braking=0.5)
+# at 2.2 m/s on μ = 1 the braking demand, whose gap is at least 0.5 m, stays below θ = 0.7 however close
+@pytest.mark.parametrize(("speed", "gap"), [(0.5, 0.5), (2.2, 1.0)])
+def test_emergency_braking_holds_a_creeping_ego_behind_an_object_within_a_metre(speed: float, gap: float):
+    env = DrivingEnv(
+        traffic_density=0.0, stalled_vehicles=0, pedestrians=0, friction=1.0, sensor_noise=0.0, emergency_braking=0.7
+    )
     env.reset(seed=0)
     ego = env.vehicle
-    ego.speed = 0.5
-    car = StalledVehicle(env.road, ego.position + np.array([ego.LENGTH + 0.5, 0.0]), 0.0, 0.0)  # 0.5 m apart
+    ego.speed = speed
+    car = StalledVehicle(env.road, ego.position + np.array([ego.LENGTH + gap, 0.0]), 0.0, 0.0)
     env.road.objects.append(car)
     env.step(np.zeros(3))  # a scan with the car in it
     for _ in range(20):
@@ -403,3 +407,35 @@ def test_crossing_demand_in_ego_sees_a_pedestrian_walking_toward_the_lane():
     assert obs["ego"][-1] == 0.0
     with pytest.raises(ValueError, match="crossing_demand"):
         DrivingEnv(crossing_demand=True, lidar=False, camera=True)
+
+
+def _steer_into_a_car_beside(steps: int = 40, **config: Any) -> tuple[list[dict], DrivingEnv]:
+    """Full steering toward a car driving beside the ego in the next lane at the ego's speed; the infos."""
+    from highway_env.vehicle.kinematics import Vehicle
+
+    env = DrivingEnv(lanes_count=2, traffic_density=0.0, stalled_vehicles=0, pedestrians=0, sensor_noise=0.0, **config)
+    env.reset(seed=0)
+    ego = env.vehicle
+    toward = 1.0 if ego.position[1] < LANE_WIDTH / 2 else -1.0  # +y is the ego's right
+    env.road.vehicles.append(Vehicle(env.road, ego.position + np.array([0.0, toward * LANE_WIDTH]), 0.0, ego.speed))
+    env.step(np.zeros(3))  # the guard's first look
+    infos = []
+    for _ in range(steps):
+        _, _, terminated, _, info = env.step(np.array([toward, 0.3, 0.0]))
+        infos.append(info)
+        if terminated:
+            break
+    return infos, env
+
+
+def test_side_guard_keeps_an_ego_steering_into_a_car_beside_it_off_that_car():
+    infos, _ = _steer_into_a_car_beside()
+    assert infos[-1]["hit"] == "car/side" and not any(i["side_guard"] for i in infos)
+    infos, env = _steer_into_a_car_beside(side_guard=0.5)
+    assert not any(i["crashed"] for i in infos) and sum(i["side_guard"] for i in infos) > 10
+    assert env._side_gap() > 0.2 and not env._off_road_by()
+    toward = 1.0 if env.vehicle.position[1] < LANE_WIDTH / 2 else -1.0
+    _, _, _, _, info = env.step(np.array([-toward, 0.3, 0.0]))  # steering away harder is the driver's own
+    assert not info["side_guard"]
+    with pytest.raises(ValueError, match="side_guard"):
+        DrivingEnv(side_guard=0.0)

@@ -1,12 +1,12 @@
 """The Driving-v0 lidar: beams cast against oriented boxes, each beam's sector catching what the beams miss,
-the braking and crossing demands read off a scan, and the emergency brake's hold."""
+the braking and crossing demands read off a scan, the emergency brake's hold and the side guard's threats."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from envs.driving_sensors import braking_demand, crossing_demand, held, lidar
+from envs.driving_sensors import braking_demand, crossing_demand, held, lidar, side_threats
 
 BEAMS, RANGE = 128, 200.0
 FAR_EDGES = (-1000.0, 1000.0)  # road edges out of range: only the objects are seen
@@ -143,3 +143,25 @@ def test_the_hold_takes_an_object_in_the_path_within_the_reach_not_drawing_away(
     turned = np.array([[-position[1], position[0]]])  # the same, the ego heading +90°
     vel_turned = np.array([[-velocity[1], velocity[0]]])
     assert held(np.zeros(2), np.pi / 2, ego_velocity[::-1], turned, *sizes, vel_turned, reach, half_width) is expected
+
+
+@pytest.mark.parametrize(
+    ("position", "velocity", "width", "expected"),
+    [
+        ((0.0, 4.0), (0.0, -1.8), 2.0, (False, True)),  # beside on the right (+y), drifting in: 0.2 m in 1 s
+        ((0.0, -4.0), (0.0, 1.8), 2.0, (True, False)),  # the same on the left
+        ((0.0, 4.0), (0.0, -0.5), 2.0, (False, False)),  # drifting in, but 1.5 m apart in 1 s
+        ((0.0, 2.3), (0.0, 0.0), 2.0, (False, True)),  # 0.3 m apart already, not closing
+        ((0.0, 4.0), (0.0, 1.5), 2.0, (False, False)),  # drawing away
+        ((10.0, 4.0), (-10.0, -1.5), 2.0, (False, False)),  # ahead now: the brake's, not the guard's
+        ((5.5, 4.0), (0.0, -1.8), 2.0, (False, True)),  # its rear 0.5 m short of the ego's front: beside
+        ((0.0, 2.0), (0.0, -1.5), 0.6, (False, False)),  # a pedestrian walking in: the brake's
+    ],
+)
+def test_side_threats_are_vehicles_beside_the_ego_whose_gap_closes_below_the_guards(
+    position, velocity, width, expected
+):
+    positions, velocities = np.array([position]), np.array([velocity])
+    size = (np.array([5.0 if width > 1.0 else 0.6]), np.array([width]))
+    got = side_threats(np.zeros(2), np.zeros(2), (5.0, 2.0), positions, *size, velocities, 0.5, 1.0)
+    assert got == expected
