@@ -5,7 +5,9 @@ Each beam is intersected with every object's oriented rectangle by the slab meth
 and with the two road edges ``y = y_left``, ``y = y_right``. Each beam also stands for its angular
 sector ``|θ − 2π k / B| ≤ π / B``: an object whose centre lies in the sector is reported at its nearest
 distance ``‖max(|o| − ½(l, w), 0)‖`` (``o``: the ego in the box frame) when that is nearer than the
-beam's hit, as highway-env's ``LidarObservation`` marks an obstacle's centre sector. So an object narrower
+object the beam hits and than the road edge on the way to the object's centre, as highway-env's
+``LidarObservation`` marks an obstacle's centre sector. (The beam's own edge hit does not hide it: at a
+shallow angle a beam meets an edge before an object on the road in front of that edge.) So an object narrower
 than the gap between two beams (a pedestrian at 0.6 m is that beyond 12 m at 128 beams) is still seen at
 any range. Per beam it returns the distance (``max_range`` when nothing), the closing speed
 ``−(v_obj − v_ego) · d̂`` of the object found (> 0 when approaching; 0 for road edges and misses), with
@@ -68,15 +70,9 @@ def lidar(
     """Distances, closing speeds and crossing speeds, each ``[B]`` (see the module docstring)."""
     angles = ego_heading + np.arange(beams) * (2 * np.pi / beams)
     d = np.stack([np.cos(angles), np.sin(angles)], axis=1)  # [B, 2]
-    dist = np.full(beams, np.inf)
+    dist = _edge_distance(ego_xy[1], d, road_edges)
     closing = np.zeros(beams)
     crossing = np.zeros(beams)
-
-    # Road edges: horizontal lines y = c; t = (c − y_ego) / d_y for t > 0.
-    with np.errstate(divide="ignore", invalid="ignore"):
-        for edge in road_edges:
-            t = (edge - ego_xy[1]) / d[:, 1]
-            dist = np.where((t > 0) & (t < dist), t, dist)
 
     if len(positions):
         rel = positions - ego_xy
@@ -96,7 +92,7 @@ def lidar(
             hit = t_far >= np.maximum(t_near, 0.0)
             t_hit = np.where(hit, np.maximum(t_near, 0.0), np.inf)  # [B, N]
             j = np.argmin(t_hit, axis=1)
-            t_obj = t_hit[np.arange(beams), j]
+            t_obj = t_hit[np.arange(beams), j]  # the nearest object each beam hits (inf: none)
             obj_first = t_obj < dist
             dist = np.where(obj_first, t_obj, dist)
             rel_vel = vel[j] - ego_velocity  # [B, 2]
@@ -110,9 +106,10 @@ def lidar(
             order = np.lexsort((near, sector))  # by sector, nearest first
             first = order[np.unique(sector[order], return_index=True)[1]]  # the nearest object per sector
             k = sector[first]
-            nearer = near[first] < dist[k]
-            k, obj = k[nearer], first[nearer]
-            to_centre = rel[obj] / np.maximum(np.linalg.norm(rel[obj], axis=1, keepdims=True), 1e-9)
+            to_centre = rel[first] / np.maximum(np.linalg.norm(rel[first], axis=1, keepdims=True), 1e-9)
+            # hidden by what the beam hits first, or by a road edge crossed on the way to the object's centre
+            nearer = near[first] < np.minimum(t_obj[k], _edge_distance(ego_xy[1], to_centre, road_edges))
+            k, obj, to_centre = k[nearer], first[nearer], to_centre[nearer]
             dist[k] = near[obj]
             rel_vel = vel[obj] - ego_velocity
             closing[k] = -np.sum(rel_vel * to_centre, axis=1)
@@ -123,6 +120,17 @@ def lidar(
     closing[miss] = 0.0
     crossing[miss] = 0.0
     return dist, closing, crossing
+
+
+def _edge_distance(y: float, directions: np.ndarray, road_edges: tuple[float, float]) -> np.ndarray:
+    """Distance ``[B]`` along each direction (``[B, 2]``) from height ``y`` to the first road edge, the lines
+    ``y = c``: ``t = (c − y) ÷ d_y`` for ``t > 0`` (inf: none)."""
+    dist = np.full(len(directions), np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for edge in road_edges:
+            t = (edge - y) / directions[:, 1]
+            dist = np.where((t > 0) & (t < dist), t, dist)
+    return dist
 
 
 def braking_demand(dist: np.ndarray, closing: np.ndarray, mu_b_max: float, reach: float, half_width: float) -> float:

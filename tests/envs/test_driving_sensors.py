@@ -58,6 +58,31 @@ def test_a_beam_hit_nearer_than_the_sector_object_wins():
     assert dist[2] == pytest.approx(30.0 / np.cos(angle), rel=1e-6)
 
 
+@pytest.mark.parametrize(("lateral", "seen"), [(-5.5, True), (-7.2, False)])
+def test_a_road_edge_hides_a_sector_object_only_if_it_lies_beyond_that_edge(lateral, seen):
+    # The road edge 6 m to one side. Beam 126 (−5.6°) meets it at 61 m, before a pedestrian at 67 m in its
+    # sector: one on the road (5.5 m across) is in front of the edge on the way to it and is seen there;
+    # one on the shoulder (7.2 m across) is behind it and is not.
+    centre = np.array([67.0, lateral])
+    dist, _, _ = lidar(
+        np.zeros(2),
+        0.0,
+        np.zeros(2),
+        centre[None],
+        np.zeros(1),
+        np.full(1, 0.6),
+        np.full(1, 0.6),
+        np.zeros((1, 2)),
+        (-6.0, 1000.0),
+        BEAMS,
+        RANGE,
+    )
+    edge_hit = 6.0 / np.sin(-bearing(126))
+    assert edge_hit == pytest.approx(61.2, abs=0.1)
+    expected = np.hypot(centre[0] - 0.3, abs(centre[1]) - 0.3)
+    assert dist[126] == pytest.approx(expected if seen else edge_hit, rel=1e-6)
+
+
 def test_each_sector_reports_its_nearest_object_with_that_objects_closing_speed():
     angle = np.deg2rad(-3.0)  # beam 127's sector (−2.8°), between beams
     direction = np.array([np.cos(angle), np.sin(angle)])
