@@ -33,11 +33,13 @@ never below standstill. With ``discrete_controls=True`` the action is ``Dict(con
 turn_signal=Discrete(3))`` with turn_signal 0 = left, 1 = none, 2 = right (+y is right).
 
 Emergency brake (``emergency_braking=θ``, off by default; needs the lidar), as a car's AEB acts under its
-driver: when the larger of the last scan's braking and crossing demands (the ones in ``ego``, computed
-either way) is at least θ, the throttle is cut and the brake is at least min(demand, 1), which stops the
-ego 1 m short of the object. Below ``HOLD_SPEED`` it also brakes fully while an object in the path is
-within that metre and not drawing away (``envs.driving_sensors.held``): a creeping ego's demand stays
-low however close it gets (its gap is at least 0.5 m, so below about √(θ μ b_max) it never reaches θ).
+driver: when the largest of the last scan's braking and crossing demands (the ones in ``ego``, computed
+either way) and the braking demand along the road (the path a lane change straightens into: the same
+scan read with the road's direction for the heading) is at least θ, the throttle is cut and the brake is
+at least min(demand, 1), which stops the ego 1 m short of the object. Below ``HOLD_SPEED`` it also
+brakes fully while an object in the path is within that metre and not drawing away
+(``envs.driving_sensors.held``): a creeping ego's demand stays low however close it gets (its gap is at
+least 0.5 m, so below about √(θ μ b_max) it never reaches θ).
 ``info["emergency_braking"]`` marks the steps where it overrides the driver (cuts a throttle or raises a
 brake), as the ``emergency_braking`` reward term does; ``ego`` shows the controls applied.
 
@@ -633,8 +635,9 @@ class DrivingEnv(AbstractEnv):
             if cfg["crossing_demand"] or aeb:
                 entering = crossing_demand(dist, closing, crossing, mu_b_max, reach, half_width)
                 ego_obs += [entering] * cfg["crossing_demand"]
-            if aeb:  # what the emergency brake acts on at the next step
-                self.demand = max(ahead, entering)
+            if aeb:  # what the emergency brake acts on at the next step: the heading's path and the road's
+                along_road = braking_demand(dist, closing, mu_b_max, reach, half_width, path_angle=-ego.heading)
+                self.demand = max(ahead, along_road, entering)
                 self.held = ego.speed < HOLD_SPEED and held(
                     ego.position, ego.heading, ego.velocity, pos, length, width, vel, reach, half_width
                 )

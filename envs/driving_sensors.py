@@ -20,7 +20,8 @@ Braking demand: from one scan, the deceleration needed to stop behind the neares
 the ego's path, as a fraction of the road's limit, ``max_k v_k² ÷ (2 g_k) ÷ (μ b_max)`` over the beams
 ahead whose hit lies within ``half_width`` of the ego's centre line (``|r_k sin θ_k|``), with ``v_k > 0``
 the beam's closing speed and ``g_k = r_k cos θ_k − reach`` the gap along the ego's heading (at least
-0.5 m): 1 means full braking now.
+0.5 m): 1 means full braking now. With ``path_angle = α`` the path runs at ``α`` to the heading instead
+(``θ_k − α`` for ``θ_k``): ``α = −ψ`` reads the path along the road, where a lane change straightens out.
 
 Crossing demand: the same deceleration for the objects about to enter that path from the side (a
 pedestrian walking into the lane, a car drifting into it), from one scan's ranges, closing and crossing
@@ -133,10 +134,12 @@ def _edge_distance(y: float, directions: np.ndarray, road_edges: tuple[float, fl
     return dist
 
 
-def braking_demand(dist: np.ndarray, closing: np.ndarray, mu_b_max: float, reach: float, half_width: float) -> float:
+def braking_demand(
+    dist: np.ndarray, closing: np.ndarray, mu_b_max: float, reach: float, half_width: float, path_angle: float = 0.0
+) -> float:
     """The braking demand of one scan (``dist``, ``closing``: ``[B]``, beam 0 straight ahead; see the
     module docstring), clipped to [0, 5]."""
-    theta = np.arange(len(dist)) * (2 * np.pi / len(dist))
+    theta = np.arange(len(dist)) * (2 * np.pi / len(dist)) - path_angle
     ahead = dist * np.cos(theta)
     in_path = (ahead > 0.0) & (np.abs(dist * np.sin(theta)) < half_width) & (closing > 0.0)
     if not in_path.any():

@@ -6,14 +6,21 @@ the three methods that do so with the same code and NumPy's clip written out in 
 double, signed zeros and NaN included); NumPy's own ufuncs stay for the rest (``np.arcsin``,
 ``np.power``: NumPy may dispatch them to other implementations than libm's on some CPUs). So a
 scenario's trajectories are bit-identical to stock highway-env's on any machine
-(``tests/envs/test_driving_traffic.py`` compares them):
+(``tests/envs/test_driving_traffic.py`` compares them; MOBIL's one added check below aside):
 
 - IDM (Treiber et al. 2000): ``a = a_max [1 − (v / v₀)^δ − (s*(v, Δv) / s)²]``,
   ``s* = s₀ + v T + v Δv / (2 √(a_max b))`` (``desired_gap``, unchanged);
 - the lane-keeping steering of ``ControlledVehicle.steering_control`` (lateral P-control → heading
   reference → heading P-control → steering angle of the kinematic bicycle).
 
-MOBIL (``change_lane_policy``, ``mobil``) is inherited unchanged: it calls these.
+MOBIL (``change_lane_policy``, ``mobil``) is inherited, with one check before it (``mobil``): a driver
+does not move into the ego's lane, the ego the nearest ahead of it there, while the ego is beside it
+(their lengths overlapping within 1 m) or when IDM would then brake harder than
+``LANE_CHANGE_MAX_BRAKING_IMPOSED`` behind the ego (highway-env checks that only for vehicles on a route).
+Stock MOBIL checks only the new follower, and IDM's gap runs centre to centre: a driver braking for a
+pedestrian or a stalled car right ahead of it swerved into an ego beside it within 0.2 s. The drivers
+among themselves drive as stock (they do not collide with each other), and so the trajectories are the
+same as stock highway-env's until that check first refuses a change.
 """
 
 from __future__ import annotations
@@ -22,6 +29,8 @@ import numpy as np
 from highway_env import utils
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
+
+from envs.driving_road import LANE_WIDTH
 
 
 def _clip(x: float, low: float, high: float) -> float:
@@ -51,6 +60,20 @@ class TrafficVehicle(IDMVehicle):
             target_lane = self.acceleration(ego_vehicle=self, front_vehicle=front, rear_vehicle=rear)
             acceleration = min(acceleration, target_lane)
         Vehicle.act(self, {"steering": steering, "acceleration": _clip(acceleration, -self.ACC_MAX, self.ACC_MAX)})
+
+    def mobil(self, lane_index: tuple[str, str, int]) -> bool:
+        """MOBIL (``IDMVehicle.mobil``), and no change into the ego's lane with the ego the nearest ahead there
+        while it is beside this driver or when IDM behind it would brake harder than
+        ``LANE_CHANGE_MAX_BRAKING_IMPOSED``."""
+        ego = getattr(self.road, "ego", None)
+        in_lane = ego is not None and abs(ego.position[1] - LANE_WIDTH * lane_index[2]) <= LANE_WIDTH / 2 + 1.0
+        if in_lane and ego.position[0] >= self.position[0]:  # as StraightRoad.index_lanes files it
+            ahead, _ = self.road.neighbour_vehicles(self, lane_index)
+            if ahead is ego:
+                beside = self.lane_distance_to(ego) < (self.LENGTH + ego.LENGTH) / 2 + 1.0
+                if beside or self.acceleration(self, ego) < -self.LANE_CHANGE_MAX_BRAKING_IMPOSED:
+                    return False
+        return super().mobil(lane_index)
 
     def acceleration(
         self, ego_vehicle: Vehicle | None, front_vehicle: Vehicle | None = None, rear_vehicle: Vehicle | None = None

@@ -394,6 +394,22 @@ def test_emergency_braking_stops_a_car_driven_at_a_stalled_one_and_holds_it():
         DrivingEnv(emergency_braking=0.5, lidar=False, camera=True)
 
 
+def test_emergency_braking_reads_the_path_along_the_road_in_a_lane_change():
+    # The heading 0.1 rad toward the next lane, a stalled car down the ego's own lane where stopping takes 0.9 of
+    # the limit: off the heading's line by 4 m or more, in the road's path.
+    env = DrivingEnv(
+        traffic_density=0.0, stalled_vehicles=0, pedestrians=0, friction=1.0, sensor_noise=0.0, emergency_braking=0.7
+    )
+    env.reset(seed=0)
+    ego = env.vehicle
+    ego.heading, ego.speed = (0.1 if ego.position[1] < LANE_WIDTH / 2 else -0.1), 25.0
+    stop_m = ego.speed**2 / (2.0 * env.cfg["max_braking"])  # 39 m
+    env.road.objects.append(StalledVehicle(env.road, ego.position + np.array([stop_m / 0.9 + 8.5, 0.0]), 0.0, 0.0))
+    env.step(np.zeros(3))  # a scan with the car in it
+    _, _, _, _, info = env.step(np.array([0.0, 1.0, 0.0]))
+    assert info["emergency_braking"] and ego.speed < 24.5  # braking at the demand (0.89), not accelerating
+
+
 def test_crossing_demand_in_ego_sees_a_pedestrian_walking_toward_the_lane():
     env, ego = _empty_road(crossing_demand=True)
     side = 4.0 if ego.position[1] < LANE_WIDTH else -4.0

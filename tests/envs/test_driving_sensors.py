@@ -146,6 +146,18 @@ def test_crossing_demand_is_the_deceleration_to_stop_before_an_object_walking_in
     assert py > half_width
 
 
+def test_braking_demand_along_the_road_sees_a_car_in_the_lane_that_a_turned_heading_misses():
+    # Mid lane change: the heading 0.1 rad off the road, a stalled car 50 m down the ego's lane is 5 m off the
+    # heading's line; read along the road (path_angle = −ψ) it is in the path.
+    heading, mu_b_max, reach, half_width = 0.1, 0.8 * 8.0, 3.5, 1.6
+    ego_velocity = 20.0 * np.array([np.cos(heading), np.sin(heading)])
+    dist, closing, _ = scan([(50.0, 0.0)], [(5.0, 2.0)], ego_velocity=ego_velocity, heading=heading)
+    assert braking_demand(dist, closing, mu_b_max, reach, half_width) == 0.0
+    need = (20.0 * np.cos(heading)) ** 2 / (2 * (47.5 - reach)) / mu_b_max  # to its rear, 47.5 m down the road
+    along_road = braking_demand(dist, closing, mu_b_max, reach, half_width, path_angle=-heading)
+    assert along_road == pytest.approx(need, rel=0.02)
+
+
 @pytest.mark.parametrize(
     ("position", "velocity", "ego_speed", "expected"),
     [
