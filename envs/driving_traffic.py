@@ -30,8 +30,6 @@ from highway_env import utils
 from highway_env.vehicle.behavior import IDMVehicle
 from highway_env.vehicle.kinematics import Vehicle
 
-from envs.driving_road import LANE_WIDTH
-
 
 def _clip(x: float, low: float, high: float) -> float:
     """``np.clip`` for one float, to the bit: ``x < low ? low : x``, then ``y > high ? high : y``
@@ -66,8 +64,7 @@ class TrafficVehicle(IDMVehicle):
         while it is beside this driver or when IDM behind it would brake harder than
         ``LANE_CHANGE_MAX_BRAKING_IMPOSED``."""
         ego = getattr(self.road, "ego", None)
-        in_lane = ego is not None and abs(ego.position[1] - LANE_WIDTH * lane_index[2]) <= LANE_WIDTH / 2 + 1.0
-        if in_lane and ego.position[0] >= self.position[0]:  # as StraightRoad.index_lanes files it
+        if ego is not None:
             ahead, _ = self.road.neighbour_vehicles(self, lane_index)
             if ahead is ego:
                 beside = self.lane_distance_to(ego) < (self.LENGTH + ego.LENGTH) / 2 + 1.0
