@@ -19,10 +19,11 @@ Observation (``gymnasium.spaces.Dict``; all float32):
   the heading relative to the road, lateral offset from the lane centre ÷ 2 m, the road friction μ (a
   traction-control estimate: braking distance scales with 1/μ, so a policy blind to it cannot know how far
   ahead to brake), last steering, throttle, brake (∈ [−1, 1] / [0, 1]), and the last turn signal (−1 left,
-  0 none, +1 right); then, read off the lidar's scan, the braking demand (``braking_demand=True``: the
-  deceleration that stops the ego behind the nearest object in its path ÷ the road's limit) and the
-  crossing demand (``crossing_demand=True``: the same for objects about to walk or drift into the path;
-  both in ``envs.driving_sensors``).
+  0 none, +1 right); then, read off the car's radar (``envs.driving_sensors.radar``: one line of sight
+  per object, with or without the lidar), the braking demand (``braking_demand=True``: the deceleration
+  that stops the ego behind the nearest object in its path, braking or not, ÷ the road's limit) and the
+  crossing demand (``crossing_demand=True``: the same for objects about to walk or drift into the path,
+  read along the heading and along the road; both in ``envs.driving_sensors``).
 - ``camera`` ``[camera_stack, camera_size, camera_size]`` (only with ``camera=True``): the last
   frames of an ego-centred top-down grayscale raster (``envs.driving_sensors.camera``).
 
@@ -32,10 +33,10 @@ lateral acceleration below μg); acceleration = μ (throttle · max_acceleration
 never below standstill. With ``discrete_controls=True`` the action is ``Dict(controls=Box(3),
 turn_signal=Discrete(3))`` with turn_signal 0 = left, 1 = none, 2 = right (+y is right).
 
-Emergency brake (``emergency_braking=θ``, off by default; needs the lidar), as a car's AEB acts under its
-driver: when the largest of the last scan's braking and crossing demands (the ones in ``ego``, computed
-either way) and the braking demand along the road (the path a lane change straightens into: the same
-scan read with the road's direction for the heading) is at least θ, the throttle is cut and the brake is
+Emergency brake (``emergency_braking=θ``, off by default), as a car's AEB acts under its driver: when the
+largest of the last radar list's braking and crossing demands (the ones in ``ego``, computed either way)
+and the braking demand along the road (the path a lane change straightens into: the same list read with
+the road's direction for the heading) is at least θ, the throttle is cut and the brake is
 at least min(demand, 1), which stops the ego 1 m short of the object. Below ``HOLD_SPEED`` it also
 brakes fully while an object in the path is within that metre and not drawing away
 (``envs.driving_sensors.held``): a creeping ego's demand stays low however close it gets (its gap is at
@@ -103,7 +104,7 @@ from highway_env.vehicle.kinematics import Vehicle
 
 from envs.config import check_choice, check_range, resolve_config
 from envs.driving_road import LANE_WIDTH, Pedestrian, StalledVehicle, StraightNetwork, StraightRoad
-from envs.driving_sensors import braking_demand, camera, crossing_demand, held, lidar, side_threats
+from envs.driving_sensors import braking_demand, camera, crossing_demand, held, lidar, radar, side_threats
 from envs.driving_traffic import TrafficVehicle
 
 ENV_NAME = "Driving-v0"
@@ -207,12 +208,8 @@ class DrivingEnv(AbstractEnv):
         check_choice(ENV_NAME, "lidar_crossing_speed", cfg["lidar_crossing_speed"], (True, False))
         for key in ("braking_demand", "crossing_demand"):
             check_choice(ENV_NAME, key, cfg[key], (True, False))
-            if cfg[key] and not cfg["lidar"]:
-                raise ValueError(f"{ENV_NAME}: {key}=True needs lidar=True (it is read off the lidar's scan)")
         if cfg["emergency_braking"] is not None:
             check_range(ENV_NAME, "emergency_braking", cfg["emergency_braking"], 0.05, 5.0)
-            if not cfg["lidar"]:
-                raise ValueError(f"{ENV_NAME}: emergency_braking needs lidar=True (it brakes on the lidar's demands)")
         if cfg["side_guard"] is not None:
             check_range(ENV_NAME, "side_guard", cfg["side_guard"], 0.1, 3.0)
         check_choice(ENV_NAME, "discrete_controls", cfg["discrete_controls"], (True, False))
@@ -266,6 +263,8 @@ class DrivingEnv(AbstractEnv):
 
     def _reset(self) -> None:
         cfg = self.cfg
+        self.radar_rng = np.random.Generator(self.np_random.bit_generator.jumped())  # the scenario's draws as before
+        self.last_velocities: dict[int, np.ndarray] = {}  # the radar's tracks: id(object) -> velocity
         self.lanes = self._draw("lanes_count")
         self.density = self._draw("traffic_density")
         self.speed_limit = self._draw("speed_limit")
@@ -579,20 +578,24 @@ class DrivingEnv(AbstractEnv):
 
     # --- observation ---------------------------------------------------------------------------
     def _objects(self) -> tuple[np.ndarray, ...]:
+        """The other objects' centres, headings, lengths, widths, velocities and accelerations (``[N, 2]``,
+        tracked from the last call's velocities, 0 for an object new to it)."""
         others = [o for o in self.road.vehicles + self.road.objects if o is not self.vehicle]
         if not others:
             empty = np.zeros((0,))
-            return np.zeros((0, 2)), empty, empty, empty, np.zeros((0, 2))
+            return np.zeros((0, 2)), empty, empty, empty, np.zeros((0, 2)), np.zeros((0, 2))
         pos = np.array([o.position for o in others])
         heading = np.array([o.heading for o in others])
         length = np.array([o.LENGTH for o in others])
         width = np.array([o.WIDTH for o in others])
         vel = np.array([o.velocity for o in others])
-        return pos, heading, length, width, vel
+        last = np.array([self.last_velocities.get(id(o), v) for o, v in zip(others, vel, strict=True)])
+        self.last_velocities = {id(o): v for o, v in zip(others, vel, strict=True)}
+        return pos, heading, length, width, vel, (vel - last) / self.dt
 
     def _observe(self) -> dict[str, np.ndarray]:
         cfg, ego = self.cfg, self.vehicle
-        pos, heading, length, width, vel = self._objects()
+        pos, heading, length, width, vel, accel = self._objects()
 
         lane = int(np.clip(round(ego.position[1] / LANE_WIDTH), 0, self.lanes - 1))
         ego_obs = [
@@ -627,20 +630,9 @@ class DrivingEnv(AbstractEnv):
             if cfg["lidar_crossing_speed"]:
                 scaled.append(np.clip(crossing / 50.0, -1.0, 1.0))
             obs["lidar"] = np.stack(scaled, 1).astype(np.float32)
-            mu_b_max, reach, half_width = self.friction * cfg["max_braking"], ego.LENGTH / 2 + 1.0, LANE_WIDTH / 2 - 0.4
-            aeb = cfg["emergency_braking"] is not None
-            if cfg["braking_demand"] or aeb:
-                ahead = braking_demand(dist, closing, mu_b_max, reach, half_width)
-                ego_obs += [ahead] * cfg["braking_demand"]
-            if cfg["crossing_demand"] or aeb:
-                entering = crossing_demand(dist, closing, crossing, mu_b_max, reach, half_width)
-                ego_obs += [entering] * cfg["crossing_demand"]
-            if aeb:  # what the emergency brake acts on at the next step: the heading's path and the road's
-                along_road = braking_demand(dist, closing, mu_b_max, reach, half_width, path_angle=-ego.heading)
-                self.demand = max(ahead, along_road, entering)
-                self.held = ego.speed < HOLD_SPEED and held(
-                    ego.position, ego.heading, ego.velocity, pos, length, width, vel, reach, half_width
-                )
+        if cfg["braking_demand"] or cfg["crossing_demand"] or cfg["emergency_braking"] is not None:
+            ahead, entering = self._demands(pos, heading, length, width, vel, accel)
+            ego_obs += [ahead] * cfg["braking_demand"] + [entering] * cfg["crossing_demand"]
         if cfg["side_guard"] is not None:  # what the side guard acts on at the next step
             self.threats = side_threats(
                 ego.position,
@@ -673,3 +665,48 @@ class DrivingEnv(AbstractEnv):
                 self.frames = np.concatenate([self.frames[1:], frame[None]], axis=0)
             obs["camera"] = self.frames.copy()
         return obs
+
+    def _demands(
+        self,
+        pos: np.ndarray,
+        heading: np.ndarray,
+        length: np.ndarray,
+        width: np.ndarray,
+        vel: np.ndarray,
+        accel: np.ndarray,
+    ) -> tuple[float, float]:
+        """The braking demand along the heading and the crossing demand along the heading or the road, of the
+        radar's object list (``envs.driving_sensors``); with the emergency brake, also what it acts on at the
+        next step: the largest of those and the braking demand along the road (``self.demand``), and the hold."""
+        cfg, ego = self.cfg, self.vehicle
+        dist, closing, crossing, bearing, braking = radar(
+            ego.position,
+            ego.heading,
+            ego.velocity,
+            pos,
+            heading,
+            length,
+            width,
+            vel,
+            accel,
+            self.road_edges,
+            cfg["lidar_range"],
+        )
+        if self.noise > 0:
+            dist = dist * (1.0 + self.noise * self.radar_rng.standard_normal(dist.shape))
+        mu_b_max, reach, half_width = self.friction * cfg["max_braking"], ego.LENGTH / 2 + 1.0, LANE_WIDTH / 2 - 0.4
+        speed, road = float(ego.speed), -float(ego.heading)  # the road's direction, to the heading
+
+        def brake(path_angle: float) -> float:
+            return braking_demand(dist, closing, bearing, mu_b_max, reach, half_width, path_angle, braking, speed)
+
+        def cross(path_angle: float) -> float:
+            return crossing_demand(dist, closing, crossing, bearing, mu_b_max, reach, half_width, path_angle=path_angle)
+
+        ahead, entering = brake(0.0), max(cross(0.0), cross(road))
+        if cfg["emergency_braking"] is not None:
+            self.demand = max(ahead, brake(road), entering)
+            self.held = ego.speed < HOLD_SPEED and held(
+                ego.position, ego.heading, ego.velocity, pos, length, width, vel, reach, half_width
+            )
+        return ahead, entering

@@ -1,4 +1,4 @@
-"""Vectorised sensors for ``Driving-v0``: a 2-D lidar and a top-down grayscale camera.
+"""Vectorised sensors for ``Driving-v0``: a 2-D lidar, a radar's object list and a top-down grayscale camera.
 
 Lidar: ``B`` beams at angles ``ψ_ego + 2π k / B`` (beam 0 points straight ahead, counter-clockwise).
 Each beam is intersected with every object's oriented rectangle by the slab method in the box frame,
@@ -16,12 +16,24 @@ crossing speed ``(v_obj − v_ego) · n̂``, ``n̂`` = ``d̂`` turned +90° (tow
 across the beam that a range and a closing speed alone show only over several scans (a pedestrian
 walking into the ego's lane, a car drifting toward it).
 
-Braking demand: from one scan, the deceleration needed to stop behind the nearest approaching object in
-the ego's path, as a fraction of the road's limit, ``max_k v_k² ÷ (2 g_k) ÷ (μ b_max)`` over the beams
-ahead whose hit lies within ``half_width`` of the ego's centre line (``|r_k sin θ_k|``), with ``v_k > 0``
-the beam's closing speed and ``g_k = r_k cos θ_k − reach`` the gap along the ego's heading (at least
-0.5 m): 1 means full braking now. With ``path_angle = α`` the path runs at ``α`` to the heading instead
-(``θ_k − α`` for ``θ_k``): ``α = −ψ`` reads the path along the road, where a lane change straightens out.
+Radar: one line of sight per object, from the ego to the object's centre; the object is seen when no
+other object's box and no road edge lies on that line before it (the lidar's sector holds one object and
+places it at the beam's angle, up to half a sector off). Each seen object is reported at its nearest
+distance ``r``, its bearing ``θ`` to the heading, its closing and crossing speeds (as the lidar's, along the
+line of sight) and its deceleration along that line, ``b = max(0, −a · d̂)``, ``a`` its acceleration as
+the env tracks it from one step to the next. The demands below take either a scan (``θ_k = 2π k ÷ B``)
+(a lidar's beams, at ``θ_k = 2π k ÷ B``, would do as well).
+
+Braking demand: the deceleration needed to stop behind the nearest object in the ego's path, as a
+fraction of the road's limit, the largest over the beams (or radar objects) ahead within ``half_width``
+of the ego's centre line (``|r_k sin θ_k|``), with ``c_k`` the closing speed and ``g_k = r_k cos θ_k −
+reach`` the gap along the ego's heading (at least 0.5 m): ``c_k² ÷ (2 g_k) ÷ (μ b_max)`` for an object
+that keeps its speed (``c_k > 0``), and for one braking at ``b_k`` (radar), the least constant
+deceleration that stays behind it, ``b_k + c_k² ÷ (2 g_k)`` if the gap is least while both still move
+(``2 g_k b_k < c_k v_k``, ``v_k = v cos θ_k − c_k`` its speed), else ``v² ÷ (2 (g_k + v_k² ÷ (2 b_k)))``,
+behind where it stops. 1 means full braking now. With ``path_angle = α`` the path runs at ``α`` to the
+heading instead (``θ_k − α`` for ``θ_k``): ``α = −ψ`` reads the path along the road, where a lane change
+straightens out.
 
 Crossing demand: the same deceleration for the objects about to enter that path from the side (a
 pedestrian walking into the lane, a car drifting into it), from one scan's ranges, closing and crossing
@@ -30,7 +42,7 @@ ego (``c_k``: the crossing speed); one outside the path (``|p_y| ≥ half_width`
 line at ``u_in = −sign(p_y) u_y > 0.2 m/s`` is in the path between ``t_in = (|p_y| − half_width) ÷ u_in``
 and ``t_out = (|p_y| + half_width) ÷ u_in``. The ego reaches it at ``t_reach = g ÷ (−u_x)``, with ``g =
 p_x − reach`` (at least 0.5 m); when ``[t_in, t_out]`` overlaps ``t_reach ± margin_s`` the demand is
-``u_x² ÷ (2 g) ÷ (μ b_max)``, the largest over such beams.
+``u_x² ÷ (2 g) ÷ (μ b_max)``, the largest over such beams; ``path_angle`` as for the braking demand.
 
 Hold: an object in the path whose near end is within ``reach`` of the ego's centre and that is not
 drawing away (``held``), from the objects' boxes as a short-range radar sees them (not the road edges):
@@ -80,18 +92,7 @@ def lidar(
         keep = np.einsum("ij,ij->i", rel, rel) < (max_range + lengths) ** 2
         if keep.any():
             rel, h, hl, hw, vel = rel[keep], headings[keep], lengths[keep] / 2, widths[keep] / 2, velocities[keep]
-            c, s = np.cos(h), np.sin(h)
-            ox = -(rel[:, 0] * c + rel[:, 1] * s)  # ego origin in each box frame [N]
-            oy = -(-rel[:, 0] * s + rel[:, 1] * c)
-            dx = d[:, :1] * c + d[:, 1:] * s  # beam directions in each box frame [B, N]
-            dy = -d[:, :1] * s + d[:, 1:] * c
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t1x, t2x = (-hl - ox) / dx, (hl - ox) / dx
-                t1y, t2y = (-hw - oy) / dy, (hw - oy) / dy
-            t_near = np.maximum(np.minimum(t1x, t2x), np.minimum(t1y, t2y))
-            t_far = np.minimum(np.maximum(t1x, t2x), np.maximum(t1y, t2y))
-            hit = t_far >= np.maximum(t_near, 0.0)
-            t_hit = np.where(hit, np.maximum(t_near, 0.0), np.inf)  # [B, N]
+            t_hit, ox, oy = _box_hits(d, rel, h, hl, hw)  # [B, N]
             j = np.argmin(t_hit, axis=1)
             t_obj = t_hit[np.arange(beams), j]  # the nearest object each beam hits (inf: none)
             obj_first = t_obj < dist
@@ -123,6 +124,61 @@ def lidar(
     return dist, closing, crossing
 
 
+def _box_hits(
+    directions: np.ndarray, rel: np.ndarray, headings: np.ndarray, half_lengths: np.ndarray, half_widths: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Rays from the ego along ``directions`` ``[R, 2]`` against the oriented boxes centred at ``rel`` ``[N, 2]``
+    (slab method in each box frame): the distance ``[R, N]`` at which each ray enters each box (inf: a miss;
+    0 from inside), and the ego's origin in each box frame ``ox``, ``oy`` ``[N]``."""
+    c, s = np.cos(headings), np.sin(headings)
+    ox = -(rel[:, 0] * c + rel[:, 1] * s)
+    oy = -(-rel[:, 0] * s + rel[:, 1] * c)
+    dx = directions[:, :1] * c + directions[:, 1:] * s
+    dy = -directions[:, :1] * s + directions[:, 1:] * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1x, t2x = (-half_lengths - ox) / dx, (half_lengths - ox) / dx
+        t1y, t2y = (-half_widths - oy) / dy, (half_widths - oy) / dy
+    t_near = np.maximum(np.minimum(t1x, t2x), np.minimum(t1y, t2y))
+    t_far = np.minimum(np.maximum(t1x, t2x), np.maximum(t1y, t2y))
+    hit = t_far >= np.maximum(t_near, 0.0)
+    return np.where(hit, np.maximum(t_near, 0.0), np.inf), ox, oy
+
+
+def radar(
+    ego_xy: np.ndarray,
+    ego_heading: float,
+    ego_velocity: np.ndarray,
+    positions: np.ndarray,
+    headings: np.ndarray,
+    lengths: np.ndarray,
+    widths: np.ndarray,
+    velocities: np.ndarray,
+    accelerations: np.ndarray,
+    road_edges: tuple[float, float],
+    max_range: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The objects in the ego's line of sight, as a radar's object list: ``(dist, closing, crossing,
+    bearing, braking)``, each ``[M]`` (see the module docstring)."""
+    empty = np.zeros(0)
+    if not len(positions):
+        return empty, empty, empty, empty, empty
+    rel = positions - ego_xy
+    centre = np.maximum(np.linalg.norm(rel, axis=1), 1e-9)
+    to_centre = rel / centre[:, None]
+    t_hit, ox, oy = _box_hits(to_centre, rel, headings, lengths / 2, widths / 2)  # [N rays, N boxes]
+    near = np.hypot(np.maximum(np.abs(ox) - lengths / 2, 0.0), np.maximum(np.abs(oy) - widths / 2, 0.0))
+    own = np.diagonal(t_hit).copy()
+    np.fill_diagonal(t_hit, np.inf)
+    seen = (t_hit.min(axis=1) >= own) & (near < _edge_distance(ego_xy[1], to_centre, road_edges)) & (near <= max_range)
+    rel_vel = velocities[seen] - ego_velocity
+    to_centre = to_centre[seen]
+    closing = -np.sum(rel_vel * to_centre, axis=1)
+    crossing = rel_vel[:, 1] * to_centre[:, 0] - rel_vel[:, 0] * to_centre[:, 1]
+    bearing = np.arctan2(rel[seen, 1], rel[seen, 0]) - ego_heading
+    braking = np.maximum(-np.sum(accelerations[seen] * to_centre, axis=1), 0.0)
+    return near[seen], closing, crossing, bearing, braking
+
+
 def _edge_distance(y: float, directions: np.ndarray, road_edges: tuple[float, float]) -> np.ndarray:
     """Distance ``[B]`` along each direction (``[B, 2]``) from height ``y`` to the first road edge, the lines
     ``y = c``: ``t = (c − y) ÷ d_y`` for ``t > 0`` (inf: none)."""
@@ -135,17 +191,34 @@ def _edge_distance(y: float, directions: np.ndarray, road_edges: tuple[float, fl
 
 
 def braking_demand(
-    dist: np.ndarray, closing: np.ndarray, mu_b_max: float, reach: float, half_width: float, path_angle: float = 0.0
+    dist: np.ndarray,
+    closing: np.ndarray,
+    bearing: np.ndarray,
+    mu_b_max: float,
+    reach: float,
+    half_width: float,
+    path_angle: float = 0.0,
+    braking: np.ndarray | None = None,
+    speed: float = 0.0,
 ) -> float:
-    """The braking demand of one scan (``dist``, ``closing``: ``[B]``, beam 0 straight ahead; see the
-    module docstring), clipped to [0, 5]."""
-    theta = np.arange(len(dist)) * (2 * np.pi / len(dist)) - path_angle
+    """The braking demand (see the module docstring) of the objects at ``dist``, ``bearing`` (``[M]``, to the
+    heading) closing at ``closing``, braking at ``braking`` along the line of sight (none: keeping their
+    speed), the ego at ``speed``; clipped to [0, 5]."""
+    theta = bearing - path_angle
     ahead = dist * np.cos(theta)
-    in_path = (ahead > 0.0) & (np.abs(dist * np.sin(theta)) < half_width) & (closing > 0.0)
+    b_lead = np.zeros(len(dist)) if braking is None else np.minimum(braking, mu_b_max)
+    in_path = (ahead > 0.0) & (np.abs(dist * np.sin(theta)) < half_width) & ((closing > 0.0) | (b_lead > 0.0))
     if not in_path.any():
         return 0.0
-    gap = np.maximum(ahead[in_path] - reach, 0.5)
-    return float(np.clip(np.max(closing[in_path] ** 2 / (2.0 * gap)) / mu_b_max, 0.0, 5.0))
+    gap, c, b_lead = np.maximum(ahead[in_path] - reach, 0.5), closing[in_path], b_lead[in_path]
+    v_lead = np.maximum(speed * np.cos(theta[in_path]) - c, 0.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        # both still moving when the gap is least (t* = 2g ÷ c before the lead stops at v_l ÷ b_l)
+        both_moving = (c > 0.0) & (2.0 * gap * b_lead < c * v_lead)
+        behind_stop = np.where(b_lead > 0.0, speed**2 / (2.0 * (gap + v_lead**2 / (2.0 * b_lead))), 0.0)
+    need = np.where(both_moving, b_lead + np.maximum(c, 0.0) ** 2 / (2.0 * gap), behind_stop)
+    need = np.where(b_lead > 0.0, need, np.maximum(c, 0.0) ** 2 / (2.0 * gap))
+    return float(np.clip(np.max(need) / mu_b_max, 0.0, 5.0))
 
 
 def held(
@@ -203,14 +276,16 @@ def crossing_demand(
     dist: np.ndarray,
     closing: np.ndarray,
     crossing: np.ndarray,
+    bearing: np.ndarray,
     mu_b_max: float,
     reach: float,
     half_width: float,
     margin_s: float = 1.0,
+    path_angle: float = 0.0,
 ) -> float:
-    """The crossing demand of one scan (``dist``, ``closing``, ``crossing``: ``[B]``, beam 0 straight
-    ahead; see the module docstring), clipped to [0, 5]."""
-    theta = np.arange(len(dist)) * (2 * np.pi / len(dist))
+    """The crossing demand (see the module docstring) of the objects at ``dist``, ``bearing`` (``[M]``, to
+    the heading) with closing and crossing speeds ``closing``, ``crossing``; clipped to [0, 5]."""
+    theta = bearing - path_angle
     cos, sin = np.cos(theta), np.sin(theta)
     px, py = dist * cos, dist * sin
     ux = -closing * cos - crossing * sin  # u = −v d̂ + c n̂, n̂ = (−sin θ, cos θ)

@@ -340,8 +340,32 @@ def test_braking_demand_is_the_deceleration_to_stop_behind_a_stalled_car_ahead_o
     need = ego.speed**2 / (2.0 * (gap - 1.0)) / (0.6 * env.cfg["max_braking"])  # the feature keeps 1 m
     assert 0.5 < need < 2.0 and obs["ego"][-1] == pytest.approx(need, rel=1e-3)
     assert env.observation_space.contains(obs)
-    with pytest.raises(ValueError, match="braking_demand"):
-        DrivingEnv(braking_demand=True, lidar=False, camera=True)
+
+
+def test_the_demands_and_the_emergency_brake_come_from_the_radar_with_or_without_the_lidar():
+    def full_throttle_at_a_stalled_car(**sensors: Any) -> tuple[list[float], list[bool]]:
+        env = DrivingEnv(
+            traffic_density=0.0,
+            stalled_vehicles=0,
+            pedestrians=0,
+            friction=0.6,
+            sensor_noise=0.0,
+            braking_demand=True,
+            emergency_braking=0.7,
+            **sensors,
+        )
+        env.reset(seed=0)
+        env.road.objects.append(StalledVehicle(env.road, env.vehicle.position + np.array([80.0, 0.0]), 0.0, 0.0))
+        demands, brakes = [], []
+        for _ in range(30):
+            obs, _, _, _, info = env.step(np.array([0.0, 1.0, 0.0]))
+            demands.append(float(obs["ego"][-1]))
+            brakes.append(info["emergency_braking"])
+        return demands, brakes
+
+    with_lidar = full_throttle_at_a_stalled_car()
+    assert max(with_lidar[0]) > 0.7 and any(with_lidar[1])
+    assert full_throttle_at_a_stalled_car(lidar=False, camera=True, camera_size=16) == with_lidar
 
 
 # at 2.2 m/s on μ = 1 the braking demand, whose gap is at least 0.5 m, stays below θ = 0.7 however close
@@ -390,8 +414,6 @@ def test_emergency_braking_stops_a_car_driven_at_a_stalled_one_and_holds_it():
     assert infos[-1]["emergency_braking"]  # held behind the car: the throttle is still full
     with pytest.raises(ValueError, match="emergency_braking"):
         DrivingEnv(emergency_braking=0.0)
-    with pytest.raises(ValueError, match="emergency_braking"):
-        DrivingEnv(emergency_braking=0.5, lidar=False, camera=True)
 
 
 def test_emergency_braking_reads_the_path_along_the_road_in_a_lane_change():
@@ -421,8 +443,6 @@ def test_crossing_demand_in_ego_sees_a_pedestrian_walking_toward_the_lane():
     walker.heading = -toward  # walking away from the lane
     obs, *_ = env.step(np.zeros(3))
     assert obs["ego"][-1] == 0.0
-    with pytest.raises(ValueError, match="crossing_demand"):
-        DrivingEnv(crossing_demand=True, lidar=False, camera=True)
 
 
 def _steer_into_a_car_beside(steps: int = 40, **config: Any) -> tuple[list[dict], DrivingEnv]:

@@ -6,10 +6,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from envs.driving_sensors import braking_demand, crossing_demand, held, lidar, side_threats
+from envs.driving_sensors import braking_demand, crossing_demand, held, lidar, radar, side_threats
 
 BEAMS, RANGE = 128, 200.0
 FAR_EDGES = (-1000.0, 1000.0)  # road edges out of range: only the objects are seen
+BEAM_ANGLES = np.arange(BEAMS) * (2 * np.pi / BEAMS)  # a scan's bearings, for the demands read off it
 
 
 def scan(positions, sizes, velocities=None, ego_velocity=(0.0, 0.0), heading=0.0):
@@ -119,6 +120,85 @@ def test_an_object_crossing_a_beam_reports_its_speed_across_it(lateral):
     assert misses.any() and not crossing[misses].any()
 
 
+def radar_objects(positions, sizes, velocities=None, accelerations=None, ego_velocity=(0.0, 0.0), edges=FAR_EDGES):
+    positions = np.array(positions, dtype=float)
+    sizes = np.array(sizes, dtype=float)
+    velocities = np.zeros_like(positions) if velocities is None else np.array(velocities, dtype=float)
+    accelerations = np.zeros_like(positions) if accelerations is None else np.array(accelerations, dtype=float)
+    ego_velocity = np.array(ego_velocity, dtype=float)
+    args = (positions, np.zeros(len(positions)), sizes[:, 0], sizes[:, 1], velocities)
+    return radar(np.zeros(2), 0.0, ego_velocity, *args, accelerations, edges, RANGE)
+
+
+def test_the_radar_sees_a_pedestrian_in_a_lidar_sector_a_nearer_car_holds():
+    # A car 42 m ahead, 1.6 m aside (its centre in beam 1's sector, hit by beam 1), and a pedestrian 75 m ahead,
+    # 5 m aside, 2.3 m clear of the car's line of sight: the lidar's sector holds only the car; the radar, one
+    # line of sight per object, sees both, each at its own bearing.
+    car, pedestrian = (42.0, 1.6), (75.0, 5.0)
+    dist, _, _ = scan([car, pedestrian], [(5.0, 2.0), (0.6, 0.6)])
+    sector = round(np.arctan2(5.0, 75.0) / bearing(1))
+    assert sector == round(np.arctan2(1.6, 42.0) / bearing(1)) == 1 and dist[1] < 42.0
+    assert np.count_nonzero(dist < RANGE) <= 2 and not (np.abs(dist - 74.7) < 0.5).any()
+    r_dist, closing, _, r_bearing, _ = radar_objects([car, pedestrian], [(5.0, 2.0), (0.6, 0.6)], ego_velocity=(20, 0))
+    assert len(r_dist) == 2 and r_bearing[1] == pytest.approx(np.arctan2(5.0, 75.0))
+    assert closing[1] == pytest.approx(20.0 * np.cos(r_bearing[1]))
+
+
+def test_the_radar_does_not_see_through_a_truck_or_past_a_road_edge():
+    truck, behind, shoulder = (30.0, 0.0), (80.0, 1.0), (60.0, -7.0)
+    r_dist, *_ = radar_objects([truck, behind, shoulder], [(10.0, 3.0), (0.6, 0.6), (0.6, 0.6)], edges=(-6.0, 6.0))
+    assert r_dist.tolist() == [25.0]  # the truck's rear face; the pedestrian behind it and the one off the road hidden
+
+
+def _gap_after_braking(gap: float, v: float, v_lead: float, b_lead: float, b: float, dt: float = 1e-3) -> float:
+    """The least gap while the ego brakes at ``b`` behind a lead braking at ``b_lead`` (both to a standstill)."""
+    least = gap
+    while v > 0.0:
+        v_lead = max(v_lead - b_lead * dt, 0.0)
+        v = max(v - b * dt, 0.0)
+        gap += (v_lead - v) * dt
+        least = min(least, gap)
+    return least
+
+
+@pytest.mark.parametrize(
+    ("gap", "v", "v_lead", "b_lead"),
+    [(20.0, 20.0, 20.0, 6.0), (20.0, 25.0, 20.0, 2.0), (30.0, 20.0, 5.0, 4.0), (8.0, 15.0, 17.0, 7.0)],
+)
+def test_braking_demand_with_a_braking_lead_is_the_least_deceleration_that_stays_behind_it(gap, v, v_lead, b_lead):
+    # The lead dead ahead, ``gap`` beyond the reach; one radar object. Braking at the demand leaves a gap of
+    # about 0 (the least that stays clear); 3 % less closes it.
+    mu_b_max, reach = 8.0, 3.5
+    dist, closing = np.array([gap + reach]), np.array([v - v_lead])
+    args = (dist, closing, np.zeros(1), mu_b_max, reach, 1.6)
+    demand = braking_demand(*args, braking=np.array([b_lead]), speed=v)
+    need = demand * mu_b_max
+    assert 0.0 < need < mu_b_max
+    assert _gap_after_braking(gap, v, v_lead, b_lead, need) == pytest.approx(0.0, abs=0.05)
+    assert _gap_after_braking(gap, v, v_lead, b_lead, 0.97 * need) < -0.05
+    # a lead that keeps its speed: the closing speed's own demand, as from a lidar scan
+    still = braking_demand(*args, braking=np.zeros(1), speed=v)
+    assert still == pytest.approx(max(v - v_lead, 0.0) ** 2 / (2 * gap) / mu_b_max)
+
+
+def test_crossing_demand_along_the_road_sees_a_pedestrian_walking_into_the_lane_a_turned_heading_leaves():
+    # Mid lane change at 20 m/s, the heading 0.2 rad toward a pedestrian 40 m down the road, 4 m to that side,
+    # walking at 1.4 m/s into the ego's lane. Off the heading's line it lies on the other side and walks away
+    # from it; along the road it walks into the path as the ego gets there.
+    heading, mu_b_max, reach, half_width = 0.2, 8.0, 3.5, 1.6
+    c, s = np.cos(heading), np.sin(heading)
+    rel, u = np.array([40.0, 4.0]), np.array([-20.0 * c, -1.4 - 20.0 * s])  # road frame, relative to the ego
+    p_ego = np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])  # the ego's frame
+    u_ego = np.array([c * u[0] + s * u[1], -s * u[0] + c * u[1]])
+    r, theta = np.hypot(*p_ego), np.arctan2(p_ego[1], p_ego[0])
+    d, n = np.array([np.cos(theta), np.sin(theta)]), np.array([-np.sin(theta), np.cos(theta)])
+    scan_ = (np.array([r]), np.array([-u_ego @ d]), np.array([u_ego @ n]), np.array([theta]))
+    assert p_ego[1] < -half_width and u_ego[1] < 0.0
+    assert crossing_demand(*scan_, mu_b_max, reach, half_width) == 0.0
+    along_road = crossing_demand(*scan_, mu_b_max, reach, half_width, path_angle=-heading)
+    assert along_road == pytest.approx((20.0 * c) ** 2 / (2 * (40.0 - reach)) / mu_b_max, rel=1e-6)
+
+
 def _one_beam_scan(k: int, r: float, u: np.ndarray, beams: int = BEAMS) -> tuple[np.ndarray, ...]:
     """A scan with one object on beam ``k`` at range ``r`` moving at ``u`` (ego frame) relative to the ego."""
     theta = 2 * np.pi * k / beams
@@ -135,14 +215,15 @@ def test_crossing_demand_is_the_deceleration_to_stop_before_an_object_walking_in
     walking_in = _one_beam_scan(2, 40.0, np.array([-20.0, -1.4]))  # ego at 20 m/s, pedestrian at 1.4 m/s
     # in the path from (py − 1.6) / 1.4 = 1.7 s to 3.9 s; the ego gets there at (px − 3.5) / 20 = 1.8 s
     need = 20.0**2 / (2 * (px - reach)) / mu_b_max
-    assert crossing_demand(*walking_in, mu_b_max, reach, half_width) == pytest.approx(need, rel=1e-9)
-    assert braking_demand(walking_in[0], walking_in[1], mu_b_max, reach, half_width) == 0.0  # not in the path yet
+    assert crossing_demand(*walking_in, BEAM_ANGLES, mu_b_max, reach, half_width) == pytest.approx(need, rel=1e-9)
+    not_yet = braking_demand(walking_in[0], walking_in[1], BEAM_ANGLES, mu_b_max, reach, half_width)
+    assert not_yet == 0.0  # not in the path yet
     walking_away = _one_beam_scan(2, 40.0, np.array([-20.0, 1.4]))
     standing = _one_beam_scan(2, 40.0, np.array([-20.0, 0.0]))  # a stalled car in the next lane
     too_far = _one_beam_scan(10, 40.0, np.array([-20.0, -1.4]))  # 18.8 m aside: in the path after 12 s
     late = _one_beam_scan(2, 40.0, np.array([-5.0, -1.4]))  # the ego at 5 m/s: it has crossed before the ego comes
     for other in (walking_away, standing, too_far, late):
-        assert crossing_demand(*other, mu_b_max, reach, half_width) == 0.0
+        assert crossing_demand(*other, BEAM_ANGLES, mu_b_max, reach, half_width) == 0.0
     assert py > half_width
 
 
@@ -152,9 +233,9 @@ def test_braking_demand_along_the_road_sees_a_car_in_the_lane_that_a_turned_head
     heading, mu_b_max, reach, half_width = 0.1, 0.8 * 8.0, 3.5, 1.6
     ego_velocity = 20.0 * np.array([np.cos(heading), np.sin(heading)])
     dist, closing, _ = scan([(50.0, 0.0)], [(5.0, 2.0)], ego_velocity=ego_velocity, heading=heading)
-    assert braking_demand(dist, closing, mu_b_max, reach, half_width) == 0.0
+    assert braking_demand(dist, closing, BEAM_ANGLES, mu_b_max, reach, half_width) == 0.0
     need = (20.0 * np.cos(heading)) ** 2 / (2 * (47.5 - reach)) / mu_b_max  # to its rear, 47.5 m down the road
-    along_road = braking_demand(dist, closing, mu_b_max, reach, half_width, path_angle=-heading)
+    along_road = braking_demand(dist, closing, BEAM_ANGLES, mu_b_max, reach, half_width, path_angle=-heading)
     assert along_road == pytest.approx(need, rel=0.02)
 
 
