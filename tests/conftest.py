@@ -2,14 +2,19 @@
 
 from __future__ import annotations
 
+import atexit
 import os
+import shutil
 import tempfile
 
 import pytest
 
 os.environ.setdefault("RAY_DEDUP_LOGS", "0")
-# The checkpoints the tests write are recorded here (and in their subprocesses), not in the user's home.
-os.environ.setdefault("DROVER_STATE_DIR", tempfile.mkdtemp(prefix="drover-test-state-"))
+# The checkpoints the tests write are recorded here (and in their subprocesses), not in the user's home; the
+# process that made the folder (the pytest controller, whose workers inherit it) removes it at exit.
+if "DROVER_STATE_DIR" not in os.environ:
+    os.environ["DROVER_STATE_DIR"] = tempfile.mkdtemp(prefix="drover-test-state-")
+    atexit.register(shutil.rmtree, os.environ["DROVER_STATE_DIR"], ignore_errors=True)
 
 
 @pytest.fixture(scope="session")

@@ -80,12 +80,13 @@ def test_traffic_acts_faster_than_highway_envs_idm():
         return time.perf_counter() - start
 
     # Interleaved and the best of thirty each, so that a burst of load on the machine (a Ray test in the other
-    # pytest worker) slows both alike.
+    # pytest worker) slows both alike. Sharing the cores with that worker shrinks the margin, and by different
+    # amounts from run to run, so the bound is the claim itself: ours takes less time than the stock driver.
     stock, ours = [], []
     for _ in range(30):
         stock.append(seconds(lambda v: IDMVehicle.act(v)))
         ours.append(seconds(lambda v: v.act()))
-    assert min(ours) < 0.85 * min(stock), (min(ours), min(stock))
+    assert min(ours) < min(stock), (min(ours), min(stock))
 
 
 def _driver_behind_a_pedestrian(ego_ahead_m: float, ego_speed: float) -> tuple[TrafficVehicle, tuple]:
