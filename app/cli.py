@@ -39,7 +39,7 @@ EVALUATE_EXAMPLES = """examples:
   drover evaluate --checkpoint runs/spider/checkpoints/final --episodes 10 --deterministic
   drover evaluate --checkpoint runs/driving/checkpoints/final --video runs/driving/drive.mp4
   drover evaluate --policy runs/spider/policy.onnx --episodes 10
-  drover evaluate --policy idm --episodes 200 --output runs/idm/evaluation.json   # the IDM/MOBIL driver
+  drover evaluate --policy idm --env Driving-v0 --episodes 200 --output runs/idm/evaluation.json   # IDM/MOBIL
   drover evaluate --policy idm --set env.lanes_count=2 env.stalled_vehicles=0 --episodes 50
 """
 
@@ -234,6 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
         type=_policy,
         help=f"exported policy FILE.onnx (drover export), or a reference driver: {', '.join(REFERENCE_POLICIES)}",
     )
+    e.add_argument(
+        "--env", help="the env to evaluate on: the one the policy was trained on, or the driver drives (a check)"
+    )
     e.add_argument("--episodes", type=_number("--episodes", int, 1), default=5)
     e.add_argument("--video", type=_video_path, help="record the first episode to FILE.mp4 or FILE.gif")
     e.add_argument("--deterministic", action="store_true", help="take the mean / most likely action")
@@ -401,6 +404,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.policy,
                 output,
                 env_overrides=env_overrides,
+                expected_env=args.env,
             )
             print(format_report(report))
             print(f"report: {output}")

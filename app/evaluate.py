@@ -184,9 +184,11 @@ def evaluate(
     policy: Path | str | None = None,
     output: Path | None = None,
     env_overrides: dict[str, Any] | None = None,
+    expected_env: str | None = None,
 ) -> dict[str, Any]:
     """Roll out ``episodes`` episodes of a checkpoint (or of an exported ``policy`` file, or of a reference
-    driver named in :data:`REFERENCE_POLICIES`); the first one is recorded to ``video`` when given. With
+    driver named in :data:`REFERENCE_POLICIES`); the first one is recorded to ``video`` when given.
+    ``expected_env``, when given, must name the env the policy was trained on (or the driver drives). With
     ``output``, the report so far is rewritten (atomically) after every episode, ``"complete": false``
     until the last: a long evaluation that is stopped keeps what it measured; a Driving-v0 report also
     gets its markdown table beside it (``.md``)."""
@@ -207,6 +209,9 @@ def evaluate(
         assert policy is not None
         actor = _ExportedActor(policy, deterministic, seed)
     env_name = actor.experiment["env"]
+    if expected_env is not None and expected_env != env_name:
+        source = f"--policy {policy}" if isinstance(policy, str) else "the policy"
+        raise UsageError(f"--env {expected_env!r}: {source} drives {env_name!r} only")
     ensure_registered(env_name, actor.experiment.get("env_modules", []))
     render = {"render_mode": "rgb_array"} if video else {}  # user envs need not take render_mode
     env_config = {**actor.experiment["env_config"], **(env_overrides or {})}

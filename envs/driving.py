@@ -23,7 +23,8 @@ Observation (``gymnasium.spaces.Dict``; all float32):
   per object, with or without the lidar), the braking demand (``braking_demand=True``: the deceleration
   that stops the ego behind the nearest object in its path, braking or not, ÷ the road's limit) and the
   crossing demand (``crossing_demand=True``: the same for objects about to walk or drift into the path,
-  read along the heading and along the road; both in ``envs.driving_sensors``).
+  read along the heading, along the road and, in a lane change (moving sideways faster than
+  ``LANE_CHANGE_SPEED``), along the lane it heads for; both in ``envs.driving_sensors``).
 - ``camera`` ``[camera_stack, camera_size, camera_size]`` (only with ``camera=True``): the last
   frames of an ego-centred top-down grayscale raster (``envs.driving_sensors.camera``).
 
@@ -35,10 +36,10 @@ turn_signal=Discrete(3))`` with turn_signal 0 = left, 1 = none, 2 = right (+y is
 
 Emergency brake (``emergency_braking=θ``, off by default), as a car's AEB acts under its driver: when the
 largest of the last radar list's braking and crossing demands (the ones in ``ego``, computed either way)
-and the braking demand along the road (the path a lane change straightens into: the same list read with
-the road's direction for the heading) is at least θ, the throttle is cut and the brake is
-at least min(demand, 1), which stops the ego 1 m short of the object. Below ``HOLD_SPEED`` it also
-brakes fully while an object in the path is within that metre and not drawing away
+and the braking demands along the road (the path a lane change straightens into: the same list read with
+the road's direction for the heading) and along the lane a lane change heads for is at least θ, the
+throttle is cut and the brake is at least min(demand, 1), which stops the ego 1 m short of the object.
+Below ``HOLD_SPEED`` it also brakes fully while an object in the path is within that metre and not drawing away
 (``envs.driving_sensors.held``): a creeping ego's demand stays low however close it gets (its gap is at
 least 0.5 m, so below about √(θ μ b_max) it never reaches θ).
 ``info["emergency_braking"]`` marks the steps where it overrides the driver (cuts a throttle or raises a
@@ -175,6 +176,7 @@ _RANGES = {
 EGO_SIZE = 9
 TEACHER_ACTION = "teacher_action"  # info key of the teacher's action (``teacher="idm"``)
 RSS_RESPONSE_S = 0.5  # ρ: the response time the safe_distance term allows before braking
+LANE_CHANGE_SPEED = 1.0  # m/s across the road: above it the demands also read the lane the ego heads for
 HOLD_SPEED = 3.0  # m/s: below it the emergency brake also holds the ego behind an object within 1 m
 SIDE_GUARD_HORIZON_S = 1.0  # how far ahead the side guard extrapolates the gaps beside the ego
 SIDE_GUARD_AWAY_SPEED = 0.5  # m/s: the lateral speed at which it steers the ego away from a threat
@@ -666,6 +668,16 @@ class DrivingEnv(AbstractEnv):
             obs["camera"] = self.frames.copy()
         return obs
 
+    def _target_lane_offset(self) -> float:
+        """Across the road, from the ego to the centre of the lane its sideways motion heads for (the next
+        centre in that direction, its own when it drifts back to it), while it moves sideways faster than
+        ``LANE_CHANGE_SPEED``; else 0."""
+        y, lateral = float(self.vehicle.position[1]), float(self.vehicle.velocity[1])
+        if abs(lateral) < LANE_CHANGE_SPEED:
+            return 0.0
+        lane = np.ceil(y / LANE_WIDTH) if lateral > 0.0 else np.floor(y / LANE_WIDTH)
+        return float(np.clip(lane, 0, self.lanes - 1) * LANE_WIDTH - y)
+
     def _demands(
         self,
         pos: np.ndarray,
@@ -675,9 +687,10 @@ class DrivingEnv(AbstractEnv):
         vel: np.ndarray,
         accel: np.ndarray,
     ) -> tuple[float, float]:
-        """The braking demand along the heading and the crossing demand along the heading or the road, of the
-        radar's object list (``envs.driving_sensors``); with the emergency brake, also what it acts on at the
-        next step: the largest of those and the braking demand along the road (``self.demand``), and the hold."""
+        """The braking demand along the heading and the crossing demand along the heading, the road or the lane
+        a lane change heads for, of the radar's object list (``envs.driving_sensors``); with the emergency
+        brake, also what it acts on at the next step: the largest of those and the braking demands along the
+        road and that lane (``self.demand``), and the hold."""
         cfg, ego = self.cfg, self.vehicle
         dist, closing, crossing, bearing, braking = radar(
             ego.position,
@@ -697,15 +710,22 @@ class DrivingEnv(AbstractEnv):
         mu_b_max, reach, half_width = self.friction * cfg["max_braking"], ego.LENGTH / 2 + 1.0, LANE_WIDTH / 2 - 0.4
         speed, road = float(ego.speed), -float(ego.heading)  # the road's direction, to the heading
 
-        def brake(path_angle: float) -> float:
-            return braking_demand(dist, closing, bearing, mu_b_max, reach, half_width, path_angle, braking, speed)
+        def brake(path_angle: float, offset: float = 0.0) -> float:
+            return braking_demand(
+                dist, closing, bearing, mu_b_max, reach, half_width, path_angle, braking, speed, path_offset=offset
+            )
 
-        def cross(path_angle: float) -> float:
-            return crossing_demand(dist, closing, crossing, bearing, mu_b_max, reach, half_width, path_angle=path_angle)
+        def cross(path_angle: float, offset: float = 0.0, drift: float = 0.0) -> float:
+            return crossing_demand(
+                dist, closing, crossing, bearing, mu_b_max, reach, half_width, 1.0, path_angle, offset, drift
+            )
 
         ahead, entering = brake(0.0), max(cross(0.0), cross(road))
+        target = self._target_lane_offset()
+        if target:  # a lane change: the lane it is heading into, which holds its place while the ego moves
+            entering = max(entering, cross(road, target, float(ego.velocity[1])))
         if cfg["emergency_braking"] is not None:
-            self.demand = max(ahead, brake(road), entering)
+            self.demand = max(ahead, brake(road), brake(road, target), entering)
             self.held = ego.speed < HOLD_SPEED and held(
                 ego.position, ego.heading, ego.velocity, pos, length, width, vel, reach, half_width
             )

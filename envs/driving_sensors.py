@@ -44,6 +44,12 @@ and ``t_out = (|p_y| + half_width) ÷ u_in``. The ego reaches it at ``t_reach = 
 p_x − reach`` (at least 0.5 m); when ``[t_in, t_out]`` overlaps ``t_reach ± margin_s`` the demand is
 ``u_x² ÷ (2 g) ÷ (μ b_max)``, the largest over such beams; ``path_angle`` as for the braking demand.
 
+Both demands also read a path beside the ego: ``path_offset = Δ`` shifts its centre line by ``Δ`` across it
+(``p_y − Δ`` for ``p_y``), the lane a lane change is heading into. That path holds its place while the ego
+moves across it at ``w`` (``path_drift``), so an object's speed toward it is ``u_y + w``: a pedestrian
+walking into the target lane more slowly than the ego moves sideways draws away from the ego's line now
+and still meets the ego in that lane.
+
 Hold: an object in the path whose near end is within ``reach`` of the ego's centre and that is not
 drawing away (``held``), from the objects' boxes as a short-range radar sees them (not the road edges):
 the emergency brake holds a creeping ego behind it.
@@ -200,6 +206,7 @@ def braking_demand(
     path_angle: float = 0.0,
     braking: np.ndarray | None = None,
     speed: float = 0.0,
+    path_offset: float = 0.0,
 ) -> float:
     """The braking demand (see the module docstring) of the objects at ``dist``, ``bearing`` (``[M]``, to the
     heading) closing at ``closing``, braking at ``braking`` along the line of sight (none: keeping their
@@ -207,7 +214,8 @@ def braking_demand(
     theta = bearing - path_angle
     ahead = dist * np.cos(theta)
     b_lead = np.zeros(len(dist)) if braking is None else np.minimum(braking, mu_b_max)
-    in_path = (ahead > 0.0) & (np.abs(dist * np.sin(theta)) < half_width) & ((closing > 0.0) | (b_lead > 0.0))
+    beside = dist * np.sin(theta) - path_offset
+    in_path = (ahead > 0.0) & (np.abs(beside) < half_width) & ((closing > 0.0) | (b_lead > 0.0))
     if not in_path.any():
         return 0.0
     gap, c, b_lead = np.maximum(ahead[in_path] - reach, 0.5), closing[in_path], b_lead[in_path]
@@ -282,14 +290,16 @@ def crossing_demand(
     half_width: float,
     margin_s: float = 1.0,
     path_angle: float = 0.0,
+    path_offset: float = 0.0,
+    path_drift: float = 0.0,
 ) -> float:
     """The crossing demand (see the module docstring) of the objects at ``dist``, ``bearing`` (``[M]``, to
     the heading) with closing and crossing speeds ``closing``, ``crossing``; clipped to [0, 5]."""
     theta = bearing - path_angle
     cos, sin = np.cos(theta), np.sin(theta)
-    px, py = dist * cos, dist * sin
+    px, py = dist * cos, dist * sin - path_offset
     ux = -closing * cos - crossing * sin  # u = −v d̂ + c n̂, n̂ = (−sin θ, cos θ)
-    uy = -closing * sin + crossing * cos
+    uy = -closing * sin + crossing * cos + path_drift
     u_in = -np.sign(py) * uy
     gap = np.maximum(px - reach, 0.5)
     candidate = (px > 0.0) & (np.abs(py) >= half_width) & (u_in > 0.2) & (ux < 0.0)

@@ -75,9 +75,11 @@ def test_driving_figures_from_infos():
 
 
 def test_the_reference_driver_is_evaluated_without_a_checkpoint(tmp_path):
-    """``--policy idm``: the same figures and a markdown table, the env changed with ``--set env.*``."""
+    """``--policy idm --env Driving-v0``: the same figures and a markdown table, the env changed with
+    ``--set env.*``."""
     out = tmp_path / "idm.json"
-    args = ["evaluate", "--policy", "idm", "--episodes", "2", "--set", "env.duration_s=3", "env.lanes_count=2"]
+    args = ["evaluate", "--policy", "idm", "--env", "Driving-v0", "--episodes", "2"]
+    args += ["--set", "env.duration_s=3", "env.lanes_count=2"]
     assert main([*args, "--output", str(out)]) == 0
     report = json.loads(out.read_text())
     assert report["policy"] == "idm" and report["episodes"] == 2 and report["first_seed"] == 1_000_000
@@ -85,6 +87,14 @@ def test_the_reference_driver_is_evaluated_without_a_checkpoint(tmp_path):
     assert all(e["length"] == 30 for e in report["per_episode"])  # 3 s at 10 Hz, no crash
     table = out.with_suffix(".md").read_text()
     assert "| idm | all | 2 |" in table and "speed ÷ limit" in table
+
+
+def test_an_env_the_driver_does_not_drive_is_one_line_and_exit_2(tmp_path, capsys):
+    out = tmp_path / "idm.json"
+    assert main(["evaluate", "--policy", "idm", "--env", "CartPole-v1", "--output", str(out)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == "drover: error: --env 'CartPole-v1': --policy idm drives 'Driving-v0' only", err
+    assert not out.exists()
 
 
 def _checkpoint(tmp_path, env: str, env_config: dict) -> str:

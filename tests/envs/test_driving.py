@@ -475,3 +475,37 @@ def test_side_guard_keeps_an_ego_steering_into_a_car_beside_it_off_that_car():
     assert not info["side_guard"]
     with pytest.raises(ValueError, match="side_guard"):
         DrivingEnv(side_guard=0.0)
+
+
+def _changing_lanes(y: float, heading: float, **config: Any) -> DrivingEnv:
+    """An empty 3-lane road at μ = 0.99 without sensor noise, the ego at ``y`` and ``heading`` at 21 m/s."""
+    env = DrivingEnv(
+        lanes_count=3, traffic_density=0.0, stalled_vehicles=0, pedestrians=0, friction=0.99, sensor_noise=0.0, **config
+    )
+    env.reset(seed=0)
+    env.vehicle.position[1], env.vehicle.heading, env.vehicle.speed = y, heading, 21.0
+    return env
+
+
+@pytest.mark.parametrize(
+    ("y", "heading", "offset"),
+    [
+        (0.05, 0.1, LANE_WIDTH - 0.05),  # setting off to the right: the next lane's centre
+        (4.5, -0.1, -0.5),  # drifting back left to its own lane's centre
+        (8.2, 0.1, -0.2),  # the rightmost lane has none beyond it
+        (0.05, 0.02, 0.0),  # 0.4 m/s sideways: a wobble, no lane change
+    ],
+)
+def test_the_target_lane_is_the_next_lane_centre_the_sideways_motion_heads_for(y, heading, offset):
+    assert _changing_lanes(y, heading)._target_lane_offset() == pytest.approx(offset, abs=1e-9)
+
+
+def test_the_emergency_brake_stops_a_lane_change_into_a_pedestrian_walking_into_that_lane():
+    # A held-out crash of the shipped policy: mid lane change the ego moved sideways faster than a pedestrian
+    # walking after it into the target lane, so along the heading and the road it seemed to draw away.
+    env = _changing_lanes(2.65, 0.15, emergency_braking=0.7, crossing_demand=True)
+    env.road.objects.append(Pedestrian(env.road, env.vehicle.position + np.array([33.0, -2.2]), np.pi / 2, 1.5))
+    obs, *_ = env.step(np.array([0.0, 0.5, 0.0]))
+    assert env.demand > 0.7 and obs["ego"][-1] > 0.7  # the crossing demand along that lane
+    _, _, _, _, info = env.step(np.array([0.0, 0.5, 0.0]))
+    assert info["emergency_braking"]

@@ -181,22 +181,53 @@ def test_braking_demand_with_a_braking_lead_is_the_least_deceleration_that_stays
     assert still == pytest.approx(max(v - v_lead, 0.0) ** 2 / (2 * gap) / mu_b_max)
 
 
+def _seen_at(rel: np.ndarray, u: np.ndarray, heading: float) -> tuple[np.ndarray, ...]:
+    """One object as the radar reports it (distance to its centre, closing and crossing speeds, bearing to the
+    heading), at ``rel`` moving at ``u`` relative to the ego, both in the road's frame; the ego at ``heading``."""
+    c, s = np.cos(heading), np.sin(heading)
+    p_ego = np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])  # the ego's frame
+    u_ego = np.array([c * u[0] + s * u[1], -s * u[0] + c * u[1]])
+    r, theta = np.hypot(*p_ego), np.arctan2(p_ego[1], p_ego[0])
+    d, n = np.array([np.cos(theta), np.sin(theta)]), np.array([-np.sin(theta), np.cos(theta)])
+    return np.array([r]), np.array([-u_ego @ d]), np.array([u_ego @ n]), np.array([theta])
+
+
 def test_crossing_demand_along_the_road_sees_a_pedestrian_walking_into_the_lane_a_turned_heading_leaves():
     # Mid lane change at 20 m/s, the heading 0.2 rad toward a pedestrian 40 m down the road, 4 m to that side,
     # walking at 1.4 m/s into the ego's lane. Off the heading's line it lies on the other side and walks away
     # from it; along the road it walks into the path as the ego gets there.
     heading, mu_b_max, reach, half_width = 0.2, 8.0, 3.5, 1.6
     c, s = np.cos(heading), np.sin(heading)
-    rel, u = np.array([40.0, 4.0]), np.array([-20.0 * c, -1.4 - 20.0 * s])  # road frame, relative to the ego
-    p_ego = np.array([c * rel[0] + s * rel[1], -s * rel[0] + c * rel[1]])  # the ego's frame
-    u_ego = np.array([c * u[0] + s * u[1], -s * u[0] + c * u[1]])
-    r, theta = np.hypot(*p_ego), np.arctan2(p_ego[1], p_ego[0])
-    d, n = np.array([np.cos(theta), np.sin(theta)]), np.array([-np.sin(theta), np.cos(theta)])
-    scan_ = (np.array([r]), np.array([-u_ego @ d]), np.array([u_ego @ n]), np.array([theta]))
-    assert p_ego[1] < -half_width and u_ego[1] < 0.0
+    scan_ = _seen_at(np.array([40.0, 4.0]), np.array([-20.0 * c, -1.4 - 20.0 * s]), heading)
+    assert scan_[0][0] * np.sin(scan_[3][0]) < -half_width  # on the other side of the heading's line
     assert crossing_demand(*scan_, mu_b_max, reach, half_width) == 0.0
     along_road = crossing_demand(*scan_, mu_b_max, reach, half_width, path_angle=-heading)
     assert along_road == pytest.approx((20.0 * c) ** 2 / (2 * (40.0 - reach)) / mu_b_max, rel=1e-6)
+
+
+def test_the_demands_along_the_target_lane_see_a_pedestrian_a_lane_change_outruns_sideways():
+    # Moving into the next lane at 21 m/s, the heading 0.15 rad, 1.35 m short of that lane's centre; a
+    # pedestrian 33 m down the road, 2.2 m to the side the ego leaves, walks after it at 1.5 m/s. The ego moves
+    # sideways faster (3.1 m/s), so along the heading and along the road it draws away. The target lane holds
+    # its place: the pedestrian is in it from (3.55 − 1.6) ÷ 1.5 = 1.3 s, when the ego gets there.
+    heading, mu_b_max, reach, half_width, offset = 0.15, 0.99 * 8.0, 3.5, 1.6, 1.35
+    ego_v = 21.0 * np.array([np.cos(heading), np.sin(heading)])
+    scan_ = _seen_at(np.array([33.0, -2.2]), np.array([0.0, 1.5]) - ego_v, heading)
+    assert crossing_demand(*scan_, mu_b_max, reach, half_width) == 0.0
+    assert crossing_demand(*scan_, mu_b_max, reach, half_width, path_angle=-heading) == 0.0
+    target = crossing_demand(*scan_, mu_b_max, reach, half_width, 1.0, -heading, offset, ego_v[1])
+    assert target == pytest.approx(ego_v[0] ** 2 / (2 * (33.0 - reach)) / mu_b_max, rel=1e-6)
+    assert target > 0.7  # the emergency brake's θ
+    # the path's own motion matters: a target lane that moved with the ego would see it draw away too
+    assert crossing_demand(*scan_, mu_b_max, reach, half_width, 1.0, -heading, offset) == 0.0
+
+
+def test_braking_demand_along_the_target_lane_sees_a_stalled_car_in_it():
+    mu_b_max, reach, half_width = 0.8 * 8.0, 3.5, 1.6
+    dist, closing, _ = scan([(50.0, 3.3)], [(5.0, 2.0)], ego_velocity=np.array([20.0, 0.0]))
+    assert braking_demand(dist, closing, BEAM_ANGLES, mu_b_max, reach, half_width) == 0.0
+    need = braking_demand(dist, closing, BEAM_ANGLES, mu_b_max, reach, half_width, path_offset=3.3)
+    assert need == pytest.approx(20.0**2 / (2 * (47.5 - reach)) / mu_b_max, rel=0.02)
 
 
 def _one_beam_scan(k: int, r: float, u: np.ndarray, beams: int = BEAMS) -> tuple[np.ndarray, ...]:
