@@ -725,7 +725,7 @@ class DrivingEnv(AbstractEnv):
         if target:  # a lane change: the lane it is heading into, which holds its place while the ego moves
             entering = max(entering, cross(road, target, float(ego.velocity[1])))
         if cfg["emergency_braking"] is not None:
-            self.demand = max(ahead, brake(road), brake(road, target), entering)
+            self.demand = max(ahead, brake(road), brake(road, target) if target else 0.0, entering)
             self.held = ego.speed < HOLD_SPEED and held(
                 ego.position, ego.heading, ego.velocity, pos, length, width, vel, reach, half_width
             )
