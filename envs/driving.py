@@ -23,7 +23,8 @@ Observation (``gymnasium.spaces.Dict``; all float32):
   per object, with or without the lidar), the braking demand (``braking_demand=True``: the deceleration
   that stops the ego behind the nearest object in its path, braking or not, ÷ the road's limit) and the
   crossing demand (``crossing_demand=True``: the same for objects about to walk or drift into the path,
-  read along the heading, along the road and, in a lane change (moving sideways faster than
+  read along the heading, along the road, along the lane the ego is nearest (its own, held in place while
+  the ego drifts or moves out of it) and, in a lane change (moving sideways faster than
   ``LANE_CHANGE_SPEED``), along the lane it heads for; both in ``envs.driving_sensors``).
 - ``camera`` ``[camera_stack, camera_size, camera_size]`` (only with ``camera=True``): the last
   frames of an ego-centred top-down grayscale raster (``envs.driving_sensors.camera``).
@@ -668,6 +669,12 @@ class DrivingEnv(AbstractEnv):
             obs["camera"] = self.frames.copy()
         return obs
 
+    def _own_lane_offset(self) -> float:
+        """Across the road, from the ego to the centre of the lane it is nearest (its own lane, which a
+        sideways drift or a lane change not yet halfway still overlaps)."""
+        y = float(self.vehicle.position[1])
+        return float(np.clip(round(y / LANE_WIDTH), 0, self.lanes - 1) * LANE_WIDTH - y)
+
     def _target_lane_offset(self) -> float:
         """Across the road, from the ego to the centre of the lane its sideways motion heads for (the next
         centre in that direction, its own when it drifts back to it), while it moves sideways faster than
@@ -687,8 +694,9 @@ class DrivingEnv(AbstractEnv):
         vel: np.ndarray,
         accel: np.ndarray,
     ) -> tuple[float, float]:
-        """The braking demand along the heading and the crossing demand along the heading, the road or the lane
-        a lane change heads for, of the radar's object list (``envs.driving_sensors``); with the emergency
+        """The braking demand along the heading and the crossing demand along the heading, the road, the ego's
+        own lane or the lane a lane change heads for, of the radar's object list (``envs.driving_sensors``);
+        with the emergency
         brake, also what it acts on at the next step: the largest of those and the braking demands along the
         road and that lane (``self.demand``), and the hold."""
         cfg, ego = self.cfg, self.vehicle
@@ -702,7 +710,6 @@ class DrivingEnv(AbstractEnv):
             width,
             vel,
             accel,
-            self.road_edges,
             cfg["lidar_range"],
         )
         if self.noise > 0:
@@ -721,9 +728,9 @@ class DrivingEnv(AbstractEnv):
             )
 
         ahead, entering = brake(0.0), max(cross(0.0), cross(road))
-        target = self._target_lane_offset()
-        if target:  # a lane change: the lane it is heading into, which holds its place while the ego moves
-            entering = max(entering, cross(road, target, float(ego.velocity[1])))
+        lateral, own, target = float(ego.velocity[1]), self._own_lane_offset(), self._target_lane_offset()
+        lanes = [offset for offset in (own, target) if offset]  # they hold their place while the ego moves
+        entering = max([entering, *(cross(road, offset, lateral) for offset in lanes)])
         if cfg["emergency_braking"] is not None:
             self.demand = max(ahead, brake(road), brake(road, target) if target else 0.0, entering)
             self.held = ego.speed < HOLD_SPEED and held(

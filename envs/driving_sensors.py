@@ -17,7 +17,8 @@ across the beam that a range and a closing speed alone show only over several sc
 walking into the ego's lane, a car drifting toward it).
 
 Radar: one line of sight per object, from the ego to the object's centre; the object is seen when no
-other object's box and no road edge lies on that line before it (the lidar's sector holds one object and
+other object's box lies on that line before it (a road edge is paint, not a wall: a pedestrian about to
+step off the kerb is seen, where the lidar's beams stop at the edge; the lidar's sector holds one object and
 places it at the beam's angle, up to half a sector off). Each seen object is reported at its nearest
 distance ``r``, its bearing ``θ`` to the heading, its closing and crossing speeds (as the lidar's, along the
 line of sight) and its deceleration along that line, ``b = max(0, −a · d̂)``, ``a`` its acceleration as
@@ -45,10 +46,11 @@ p_x − reach`` (at least 0.5 m); when ``[t_in, t_out]`` overlaps ``t_reach ± m
 ``u_x² ÷ (2 g) ÷ (μ b_max)``, the largest over such beams; ``path_angle`` as for the braking demand.
 
 Both demands also read a path beside the ego: ``path_offset = Δ`` shifts its centre line by ``Δ`` across it
-(``p_y − Δ`` for ``p_y``), the lane a lane change is heading into. That path holds its place while the ego
-moves across it at ``w`` (``path_drift``), so an object's speed toward it is ``u_y + w``: a pedestrian
-walking into the target lane more slowly than the ego moves sideways draws away from the ego's line now
-and still meets the ego in that lane.
+(``p_y − Δ`` for ``p_y``), the lane a lane change is heading into or the one it is leaving (or drifting
+in, or overshooting past its centre). That path holds its place while the ego moves across it at ``w``
+(``path_drift``), so an object's speed toward it is ``u_y + w``: a pedestrian walking into the target lane
+more slowly than the ego moves sideways draws away from the ego's line now and still meets the ego in
+that lane.
 
 Hold: an object in the path whose near end is within ``reach`` of the ego's centre and that is not
 drawing away (``held``), from the objects' boxes as a short-range radar sees them (not the road edges):
@@ -160,7 +162,6 @@ def radar(
     widths: np.ndarray,
     velocities: np.ndarray,
     accelerations: np.ndarray,
-    road_edges: tuple[float, float],
     max_range: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The objects in the ego's line of sight, as a radar's object list: ``(dist, closing, crossing,
@@ -175,7 +176,7 @@ def radar(
     near = np.hypot(np.maximum(np.abs(ox) - lengths / 2, 0.0), np.maximum(np.abs(oy) - widths / 2, 0.0))
     own = np.diagonal(t_hit).copy()
     np.fill_diagonal(t_hit, np.inf)
-    seen = (t_hit.min(axis=1) >= own) & (near < _edge_distance(ego_xy[1], to_centre, road_edges)) & (near <= max_range)
+    seen = (t_hit.min(axis=1) >= own) & (near <= max_range)  # a road edge is paint, not a wall
     rel_vel = velocities[seen] - ego_velocity
     to_centre = to_centre[seen]
     closing = -np.sum(rel_vel * to_centre, axis=1)

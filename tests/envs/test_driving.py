@@ -509,3 +509,30 @@ def test_the_emergency_brake_stops_a_lane_change_into_a_pedestrian_walking_into_
     assert env.demand > 0.7 and obs["ego"][-1] > 0.7  # the crossing demand along that lane
     _, _, _, _, info = env.step(np.array([0.0, 0.5, 0.0]))
     assert info["emergency_braking"]
+
+
+@pytest.mark.parametrize(
+    ("y", "heading", "offset"),
+    [
+        (4.37, 0.15, -0.37),  # overshooting lane 1's centre on the way to lane 2: still lane 1's
+        (6.1, 0.15, 1.9),  # past halfway: lane 2's
+        (9.0, 0.0, -1.0),  # beyond the rightmost lane's centre: that lane's
+    ],
+)
+def test_the_own_lane_is_the_nearest_lane_centre(y, heading, offset):
+    assert _changing_lanes(y, heading)._own_lane_offset() == pytest.approx(offset, abs=1e-9)
+
+
+@pytest.mark.parametrize("own_lane", [True, False])
+def test_the_emergency_brake_stops_a_lane_change_past_a_pedestrian_walking_into_the_lane_it_leaves(
+    own_lane: bool, monkeypatch: pytest.MonkeyPatch
+):
+    # A validation crash of the shipped policy: it moved on past its lane's centre toward the next lane faster
+    # than a pedestrian walked after it into the lane it was leaving; along the heading, the road and the next
+    # lane the pedestrian drew away. Read along its own lane, held in place, it walks into the ego's path.
+    env = _changing_lanes(4.37, 0.15, emergency_braking=0.7, crossing_demand=True)
+    if not own_lane:
+        monkeypatch.setattr(env, "_own_lane_offset", lambda: 0.0)
+    env.road.objects.append(Pedestrian(env.road, env.vehicle.position + np.array([20.0, -3.0]), np.pi / 2, 1.0))
+    obs, *_ = env.step(np.array([0.0, 0.5, 0.0]))
+    assert (env.demand > 0.7 and obs["ego"][-1] > 0.7) == own_lane

@@ -120,14 +120,14 @@ def test_an_object_crossing_a_beam_reports_its_speed_across_it(lateral):
     assert misses.any() and not crossing[misses].any()
 
 
-def radar_objects(positions, sizes, velocities=None, accelerations=None, ego_velocity=(0.0, 0.0), edges=FAR_EDGES):
+def radar_objects(positions, sizes, velocities=None, accelerations=None, ego_velocity=(0.0, 0.0)):
     positions = np.array(positions, dtype=float)
     sizes = np.array(sizes, dtype=float)
     velocities = np.zeros_like(positions) if velocities is None else np.array(velocities, dtype=float)
     accelerations = np.zeros_like(positions) if accelerations is None else np.array(accelerations, dtype=float)
     ego_velocity = np.array(ego_velocity, dtype=float)
     args = (positions, np.zeros(len(positions)), sizes[:, 0], sizes[:, 1], velocities)
-    return radar(np.zeros(2), 0.0, ego_velocity, *args, accelerations, edges, RANGE)
+    return radar(np.zeros(2), 0.0, ego_velocity, *args, accelerations, RANGE)
 
 
 def test_the_radar_sees_a_pedestrian_in_a_lidar_sector_a_nearer_car_holds():
@@ -144,10 +144,18 @@ def test_the_radar_sees_a_pedestrian_in_a_lidar_sector_a_nearer_car_holds():
     assert closing[1] == pytest.approx(20.0 * np.cos(r_bearing[1]))
 
 
-def test_the_radar_does_not_see_through_a_truck_or_past_a_road_edge():
-    truck, behind, shoulder = (30.0, 0.0), (80.0, 1.0), (60.0, -7.0)
-    r_dist, *_ = radar_objects([truck, behind, shoulder], [(10.0, 3.0), (0.6, 0.6), (0.6, 0.6)], edges=(-6.0, 6.0))
-    assert r_dist.tolist() == [25.0]  # the truck's rear face; the pedestrian behind it and the one off the road hidden
+def test_the_radar_does_not_see_through_a_truck_but_sees_a_pedestrian_waiting_past_the_road_edge():
+    # The road's edges 6 m to each side: the lidar's beams stop at them; the radar is not stopped by paint.
+    truck, behind, kerb = (30.0, 0.0), (80.0, 1.0), (60.0, -7.0)
+    sizes = [(10.0, 3.0), (0.6, 0.6), (0.6, 0.6)]
+    r_dist, _, _, r_bearing, _ = radar_objects([truck, behind, kerb], sizes)
+    assert r_dist[0] == 25.0 and len(r_dist) == 2  # the truck's rear face; the pedestrian behind it hidden
+    assert r_bearing[1] == pytest.approx(np.arctan2(-7.0, 60.0))
+    one = np.full(1, 0.6)
+    dist, _, _ = lidar(np.zeros(2), 0.0, np.zeros(2), np.array([kerb]), np.zeros(1), one, one, np.zeros((1, 2)),
+                       (-6.0, 6.0), BEAMS, RANGE)  # fmt: skip
+    toward = round(np.arctan2(kerb[1], kerb[0]) / bearing(1)) % BEAMS
+    assert dist[toward] == pytest.approx(6.0 / np.sin(-bearing(toward)))  # the beam toward it ends at the edge
 
 
 def _gap_after_braking(gap: float, v: float, v_lead: float, b_lead: float, b: float, dt: float = 1e-3) -> float:
