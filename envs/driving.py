@@ -696,9 +696,8 @@ class DrivingEnv(AbstractEnv):
     ) -> tuple[float, float]:
         """The braking demand along the heading and the crossing demand along the heading, the road, the ego's
         own lane or the lane a lane change heads for, of the radar's object list (``envs.driving_sensors``);
-        with the emergency
-        brake, also what it acts on at the next step: the largest of those and the braking demands along the
-        road and that lane (``self.demand``), and the hold."""
+        with the emergency brake, also what it acts on at the next step: the largest of those and the braking
+        demands along the road and the lane a lane change heads for (``self.demand``), and the hold."""
         cfg, ego = self.cfg, self.vehicle
         dist, closing, crossing, bearing, braking = radar(
             ego.position,
@@ -729,7 +728,7 @@ class DrivingEnv(AbstractEnv):
 
         ahead, entering = brake(0.0), max(cross(0.0), cross(road))
         lateral, own, target = float(ego.velocity[1]), self._own_lane_offset(), self._target_lane_offset()
-        lanes = [offset for offset in (own, target) if offset]  # they hold their place while the ego moves
+        lanes = [offset for offset in dict.fromkeys((own, target)) if offset]  # held in place as the ego moves
         entering = max([entering, *(cross(road, offset, lateral) for offset in lanes)])
         if cfg["emergency_braking"] is not None:
             self.demand = max(ahead, brake(road), brake(road, target) if target else 0.0, entering)

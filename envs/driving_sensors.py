@@ -17,9 +17,9 @@ across the beam that a range and a closing speed alone show only over several sc
 walking into the ego's lane, a car drifting toward it).
 
 Radar: one line of sight per object, from the ego to the object's centre; the object is seen when no
-other object's box lies on that line before it (a road edge is paint, not a wall: a pedestrian about to
-step off the kerb is seen, where the lidar's beams stop at the edge; the lidar's sector holds one object and
-places it at the beam's angle, up to half a sector off). Each seen object is reported at its nearest
+other object's box lies on that line before it. A road edge is paint, not a wall: a pedestrian about to
+step off the kerb is seen, where the lidar's beams stop at the edge. (The lidar's sector holds one object
+and places it at the beam's angle, up to half a sector off.) Each seen object is reported at its nearest
 distance ``r``, its bearing ``θ`` to the heading, its closing and crossing speeds (as the lidar's, along the
 line of sight) and its deceleration along that line, ``b = max(0, −a · d̂)``, ``a`` its acceleration as
 the env tracks it from one step to the next. The demands below take either a scan (``θ_k = 2π k ÷ B``)
@@ -46,11 +46,11 @@ p_x − reach`` (at least 0.5 m); when ``[t_in, t_out]`` overlaps ``t_reach ± m
 ``u_x² ÷ (2 g) ÷ (μ b_max)``, the largest over such beams; ``path_angle`` as for the braking demand.
 
 Both demands also read a path beside the ego: ``path_offset = Δ`` shifts its centre line by ``Δ`` across it
-(``p_y − Δ`` for ``p_y``), the lane a lane change is heading into or the one it is leaving (or drifting
-in, or overshooting past its centre). That path holds its place while the ego moves across it at ``w``
-(``path_drift``), so an object's speed toward it is ``u_y + w``: a pedestrian walking into the target lane
-more slowly than the ego moves sideways draws away from the ego's line now and still meets the ego in
-that lane.
+(``p_y − Δ`` for ``p_y``), the lane a lane change is heading into (both demands) or the ego's own lane,
+the one it drifts in, leaves or overshoots the centre of (the crossing demand). That path holds its place
+while the ego moves across it at ``w`` (``path_drift``), so an object's speed toward it is ``u_y + w``: a
+pedestrian walking into the target lane more slowly than the ego moves sideways draws away from the ego's
+line now and still meets the ego in that lane.
 
 Hold: an object in the path whose near end is within ``reach`` of the ego's centre and that is not
 drawing away (``held``), from the objects' boxes as a short-range radar sees them (not the road edges):

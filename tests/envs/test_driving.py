@@ -514,9 +514,9 @@ def test_the_emergency_brake_stops_a_lane_change_into_a_pedestrian_walking_into_
 @pytest.mark.parametrize(
     ("y", "heading", "offset"),
     [
-        (4.37, 0.15, -0.37),  # overshooting lane 1's centre on the way to lane 2: still lane 1's
-        (6.1, 0.15, 1.9),  # past halfway: lane 2's
-        (9.0, 0.0, -1.0),  # beyond the rightmost lane's centre: that lane's
+        (LANE_WIDTH + 0.37, 0.15, -0.37),  # overshooting lane 1's centre on the way to lane 2: still lane 1's
+        (1.5 * LANE_WIDTH + 0.1, 0.15, LANE_WIDTH / 2 - 0.1),  # past halfway: lane 2's
+        (2 * LANE_WIDTH + 1.0, 0.0, -1.0),  # beyond the rightmost lane's centre: that lane's
     ],
 )
 def test_the_own_lane_is_the_nearest_lane_centre(y, heading, offset):
